@@ -1,0 +1,1 @@
+"""Offline designer: ESA network model, robust L-infinity synthesis and actuator selection."""

@@ -1,0 +1,1 @@
+"""exomuscle firmware package."""

@@ -1,0 +1,1 @@
+"""exomuscle host package."""
