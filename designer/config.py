@@ -18,6 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from designer.exceptions import ConfigError
 
 __all__ = [
+    "BUILTIN_CONFIGS",
+    "DEFAULT_CONFIG",
     "ActuatorConfig",
     "Config",
     "DesignConfig",
@@ -26,6 +28,7 @@ __all__ = [
     "PerformanceConfig",
     "PeriodsConfig",
     "SimulationConfig",
+    "builtin_config_text",
     "default_config_text",
     "load_config",
     "parse_config",
@@ -72,8 +75,23 @@ class ActuatorConfig(_Section):
 
     @property
     def max_force_N(self) -> float:
-        """Largest force one ESA can produce at full supply voltage."""
-        return self.force_per_volt_N_per_V * self.supply_voltage_V + min(self.force_offset_N, 0.0)
+        """Largest force magnitude one ESA can produce in both directions.
+
+        Over V in [-supply, +supply] the map gives F in [offset - g Vs, offset + g Vs]; the
+        range symmetric about zero, which a controller may command either way, is
+        g Vs - |offset|.
+        """
+        return self.force_per_volt_N_per_V * self.supply_voltage_V - abs(self.force_offset_N)
+
+    @model_validator(mode="after")
+    def _has_force_range(self) -> ActuatorConfig:
+        if self.max_force_N <= 0:
+            raise ValueError(
+                f"force_offset_N ({self.force_offset_N}) is at least the largest force the supply "
+                f"gives ({self.force_per_volt_N_per_V} N/V x {self.supply_voltage_V} V), so an ESA "
+                "has no force range; raise supply_voltage_V or correct the force-voltage map"
+            )
+        return self
 
 
 class PerformanceConfig(_Section):
@@ -121,6 +139,8 @@ class SimulationConfig(_Section):
     disturbance_amplitude_N: NonNegative = 1.0
     disturbance_omega_rad_s: NonNegative = 0.1
     samples: int = Field(3001, ge=11, le=1_000_000)
+    # the sampled loop's simulated mu may exceed the certified continuous mu by this fraction
+    sampled_mu_tolerance: NonNegative = 0.05
 
 
 class PeriodsConfig(_Section):
@@ -188,9 +208,27 @@ class Config(_Section):
         return self
 
 
+# Built-in configs by name: `exo design paper-2x4`, `exo config --show paper-2x4`.
+BUILTIN_CONFIGS: dict[str, str] = {
+    "paper": "defaults/paper.toml",
+    "paper-2x4": "defaults/paper_2x4.toml",
+}
+DEFAULT_CONFIG = "paper"
+
+
+def builtin_config_text(name: str) -> str:
+    """The TOML text of a built-in config (see :data:`BUILTIN_CONFIGS`)."""
+    if name not in BUILTIN_CONFIGS:
+        raise ConfigError(
+            f"{name!r} is neither a config file nor a built-in config; built-in configs are "
+            f"{', '.join(BUILTIN_CONFIGS)}; or give the path of a muscle.toml"
+        )
+    return resources.files("designer").joinpath(BUILTIN_CONFIGS[name]).read_text()
+
+
 def default_config_text() -> str:
     """The text of the built-in default, the paper's numerical example."""
-    return resources.files("designer").joinpath("defaults/paper.toml").read_text()
+    return builtin_config_text(DEFAULT_CONFIG)
 
 
 def _field_path(loc: tuple[Any, ...]) -> str:
@@ -215,7 +253,9 @@ def parse_config(text: str, source: str = "muscle.toml") -> Config:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}. Fix the syntax at that line.") from None
+        raise ConfigError(
+            f"{source}: not valid TOML: {exc}. Fix the syntax at that line."
+        ) from None
     try:
         return Config.model_validate(raw)
     except ValidationError as exc:
@@ -230,18 +270,26 @@ def parse_config(text: str, source: str = "muscle.toml") -> Config:
 
 
 def load_config(path: str | Path | None = None) -> tuple[Config, str]:
-    """Load a config file, or the built-in default when ``path`` is None.
+    """Load a config file, a built-in config by name, or the built-in default when None.
 
-    Returns the validated config and the text it was read from (kept in design.json).
+    A name of :data:`BUILTIN_CONFIGS` (``paper``, ``paper-2x4``) selects a built-in config
+    unless a file of that name exists.  Returns the validated config and the text it was
+    read from (kept in design.json).
     """
     if path is None:
         text = default_config_text()
         return parse_config(text, "built-in paper example"), text
     p = Path(path)
+    if str(path) in BUILTIN_CONFIGS and not p.exists():
+        text = builtin_config_text(str(path))
+        return parse_config(text, f"built-in config {path}"), text
     if not p.is_file():
         raise ConfigError(
-            f"{p}: no such config file; give the path of a muscle.toml, or no path for the "
-            "built-in paper example"
+            f"{p}: no such config file; give the path of a muscle.toml, a built-in name "
+            f"({', '.join(BUILTIN_CONFIGS)}), or nothing for the built-in paper example"
         )
-    text = p.read_text()
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read it as text ({exc}); give a UTF-8 TOML file") from None
     return parse_config(text, str(p)), text

@@ -1,0 +1,747 @@
+"""Method C: exact actuator selection by branch and bound over Gamma with SDP node bounds.
+
+The quantity searched is mu(S) = mu(inputs = S, disturbed = W(S)), the certified optimum of
+the exact SDP of :mod:`designer.lmi` at a fixed alpha, with W(S) = S under the ``actuator``
+disturbance model (Bd = Bu Gamma) and W(S) = every ESA under ``external`` (Bd = Bu).
+
+Why the node bound is valid
+---------------------------
+A node fixes F1 (on) and F0 (off); its completions are the S with L = F1 <= S <= U = F1 + free.
+Write g(I, W) for the SDP optimum with inputs I and disturbance channels W.
+
+1. g is non-increasing in I.  Take a feasible (P, Y, nu) for (I, W) and I' >= I.  Give the
+   extra ESAs zero rows in Y (K = 0 on them): B_I' Y' = B_I Y and D_I' Y' = D_I Y, because D
+   only sees applied inputs, so every LMI is unchanged and nu is feasible for (I', W).
+2. g is non-decreasing in W.  The disturbance enters the decay LMI only through
+   (nu/alpha) B_W B_W', and B_W B_W' <= B_W' B_W'' for W <= W'; a point feasible for W' is
+   feasible for W with the same nu.
+3. Hence for every completion S: g(S, W(S)) >= g(U, W(S)) >= g(U, W_min), with W_min = L under
+   ``actuator`` (every completion is disturbed at least on F1) and W_min = all under
+   ``external``.  The node bound g(U, W_min) is one SDP, and so is every memoised value
+   dominating it (I' >= U, W' <= W_min): those are bounds for free.
+4. Dual transfer.  Let Z1 >= 0 be the decay LMI's multiplier at the optimum of (I_e, W_e),
+   normalised by <Z1, B_We B_We'>/alpha = 1, so that the dual objective is nu_e.  For any
+   I' <= I_e and any W', Z / c with c = sum_{i in W'} z_i, z_i = b_i' Z1 b_i / alpha, is dual
+   feasible for (I', W') (the stationarity in Y only loses equations, the one in nu is
+   rescaled, the rest is homogeneous), so g(I', W') >= g(I_e, W_e) sqrt(c).  c is additive
+   in W', so a node with k ESAs to pick gets c = z(F1) + the k - |F1| smallest z over free.
+   One SDP thus bounds every node below it, and the children of the node that solved it.
+5. Not stabilisable (PBH) F1 + free: no completion is stabilisable, the subtree is cut
+   without an SDP (stabilisability only grows with the inputs).
+
+The designer notes' "a superset of a feasible selection is feasible" is item 1 with W fixed:
+exact under ``external``; under ``actuator`` adding an ESA also adds its disturbance, so it is
+not used there (the node bound above is, everywhere).  This bound is both stronger and cheaper
+than the paper's Big-M relaxation (eq. bilin-equiv-bigM with Gamma in [0, 1]): the Big-M
+relaxation lets a fractional Gamma_i scale the product Gamma Y within M, which the notes found
+uninformative (every Gamma_i equal), and it is one larger SDP per node; the bound here is an
+SDP of the plain size whose value is attained by an actual controller (bench/table1.py
+measures both).
+
+Bounds are used with a relative safety margin ``REL_TOL`` below the solver's value, so "gap 0"
+means: proven to the SDP solver's tolerance.
+
+Symmetry: the value of (I, W) equals that of its image under the network's symmetry group
+(:mod:`designer.symmetry`); the memo is keyed by the orbit's representative and nodes branch on
+orbits of the node's stabiliser (orbital branching: "some ESA of orbit O is on" is represented
+by one of them, "all of O off" by the other child).
+
+Search: every problem is a sweep over rows "exactly k ESAs on", each a best-first branch and
+bound on the node bound, sharing one memo; the first leaf is reached by a dive (deepest first
+on equal bounds) and the branching ESA is the free one the best dual charges most.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from designer.certificate import certify
+from designer.config import Config
+from designer.exceptions import ExoUserError, InfeasibleDesign
+from designer.lmi import MethodResult, SolveRecord, Synthesis, _scaled_problem, _unscale, solve_mu
+from designer.model import Model, is_stabilisable
+from designer.symmetry import SymmetryGroup, element_orbits, network_symmetry_group
+
+__all__ = [
+    "REL_TOL",
+    "BnBResult",
+    "Evaluation",
+    "RowOutcome",
+    "SelectionSearch",
+    "mask_of",
+    "mask_to_gamma",
+    "method_c",
+    "sdp_evaluator",
+]
+
+# Relative margin under a solver's optimum when it is used as a lower bound (CVXOPT's
+# relative gap is 1e-6; this keeps every bound below the true SDP optimum).
+REL_TOL = 1e-5
+DEFAULT_ALPHA = 0.1  # the paper's Scenario C
+
+Progress = Callable[[str], None]
+
+
+def mask_of(gamma: Any) -> int:
+    """Bit mask (bit i = ESA i+1) of a 0/1 vector."""
+    out = 0
+    for i, v in enumerate(np.asarray(gamma).astype(bool).tolist()):
+        if v:
+            out |= 1 << i
+    return out
+
+
+def mask_to_gamma(mask: int, n: int) -> NDArray[np.bool_]:
+    """0/1 vector of length n of a bit mask."""
+    return np.array([(mask >> i) & 1 for i in range(n)], dtype=bool)
+
+
+def _esas(mask: int) -> list[int]:
+    return [i + 1 for i in range(mask.bit_length()) if (mask >> i) & 1]
+
+
+@dataclass
+class Evaluation:
+    """One SDP of the search: g(inputs, disturbed).
+
+    ``mu`` is the certified value (inf when nothing could be certified), an upper bound on
+    g attained by ``synthesis``; ``lower`` is a valid lower bound on g (0 when unknown);
+    ``z`` the normalised dual charges of every ESA's disturbance channel (see the module
+    text, item 4), or None.
+    """
+
+    inputs: int
+    disturbed: int
+    mu: float
+    lower: float
+    certified: bool
+    z: NDArray[np.float64] | None = None
+    synthesis: Any = None
+
+
+Evaluator = Callable[[int, int], Evaluation]
+
+
+@dataclass
+class RowOutcome:
+    """Result of one row "exactly k ESAs on": best evaluation, proven lower bound, status."""
+
+    k: int
+    best: Evaluation | None
+    lower: float
+    proven: bool
+    nodes: int
+    sdps: int
+
+
+@dataclass
+class BnBResult:
+    """A proven (or time-limited) optimum of method C.
+
+    ``lower``/``upper``/``gap`` bound the optimal value of the problem solved (mu for the
+    fewest-actuators problem, mu + weight |S| for the weighted one); ``proven`` is false when
+    the time limit stopped the search.
+    """
+
+    gamma: NDArray[np.bool_]
+    synthesis: Any
+    mu: float
+    lower: float
+    upper: float
+    gap: float
+    nodes: int
+    sdps: int
+    wall_s: float
+    proven: bool
+    log: list[str] = field(default_factory=list)
+
+
+class _Deadline(Exception):
+    pass
+
+
+class SelectionSearch:
+    """Branch and bound over selections, generic over an exact evaluator g(I, W).
+
+    Parameters
+    ----------
+    n : int
+        Number of ESAs.
+    evaluate : callable (inputs mask, disturbed mask) -> Evaluation
+        The SDP (or any function with the monotonicity of the module text).
+    stabilisable : callable (inputs mask) -> bool
+        Monotone in the inputs.
+    disturbance : {"actuator", "external"}
+        W(S) = S or every ESA.
+    group : SymmetryGroup, optional
+        Exact symmetries of ``evaluate``; restricted here to those fixing allowed/required.
+    allowed, required : int
+        ESAs that may be on (damaged ones removed) and that must be on.
+    deadline : float, optional
+        ``clock()`` value from which on no SDP is started.
+    interior_min_leaves : int
+        An interior node gets its own SDP bound only when it has at least this many leaves.
+    progress : callable (str) -> None, optional
+        Told about every SDP.
+    clock : callable () -> float
+        Time source of the deadline (``time.perf_counter``; tests pass a counter).
+    """
+
+    def __init__(
+        self,
+        n: int,
+        evaluate: Evaluator,
+        stabilisable: Callable[[int], bool],
+        disturbance: str,
+        *,
+        group: SymmetryGroup | None = None,
+        allowed: int | None = None,
+        required: int = 0,
+        deadline: float | None = None,
+        interior_min_leaves: int = 2,
+        progress: Progress | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        if disturbance not in ("actuator", "external"):
+            raise ValueError(f"disturbance must be 'actuator' or 'external', got {disturbance!r}")
+        self.n = n
+        self.full = (1 << n) - 1
+        self.allowed = self.full if allowed is None else allowed
+        self.required = required
+        self.disturbance = disturbance
+        base = group if group is not None else SymmetryGroup(n, (tuple(range(n)),))
+        self.group = base.restricted([self.allowed, self.required])
+        self._evaluate = evaluate
+        self._stab = stabilisable
+        self._stab_memo: dict[int, bool] = {}
+        self.memo: dict[tuple[int, int], Evaluation] = {}
+        self.deadline = deadline
+        self.clock = clock
+        self.interior_min_leaves = interior_min_leaves
+        self.progress = progress
+        self.nodes = 0
+        self.sdps = 0
+        self.memo_hits = 0
+        self.log: list[str] = []
+        # dominance table: every image of every evaluation
+        self._tab_I: list[int] = []
+        self._tab_W: list[int] = []
+        self._tab_lo: list[float] = []
+        self._tab_z: list[NDArray[np.float64]] = []
+        self._arr: tuple[Any, ...] | None = None
+
+    # ------------------------------------------------------------------ evaluations
+    def W_of(self, S: int) -> int:
+        """Disturbance channels of selection S."""
+        return S if self.disturbance == "actuator" else self.full
+
+    def stabilisable(self, I: int) -> bool:
+        key = self.group.canonical(I)
+        if key not in self._stab_memo:
+            self._stab_memo[key] = bool(self._stab(I))
+        return self._stab_memo[key]
+
+    def known(self, I: int, W: int) -> Evaluation | None:
+        """The memoised evaluation of (I, W)'s orbit, without an SDP."""
+        return self.memo.get(self.group.canonical_pair(I, W))
+
+    def evaluate(self, I: int, W: int) -> Evaluation:
+        """g(I, W), memoised by orbit; an SDP only on a miss (counted in ``sdps``)."""
+        key = self.group.canonical_pair(I, W)
+        ev = self.memo.get(key)
+        if ev is not None:
+            self.memo_hits += 1
+            return ev
+        if self.deadline is not None and self.clock() >= self.deadline:
+            raise _Deadline
+        ev = self._evaluate(*key)
+        self.sdps += 1
+        self.memo[key] = ev
+        self._add_images(ev)
+        if self.progress is not None:
+            self.progress(
+                f"SDP {self.sdps}: inputs {_esas(ev.inputs)}, disturbed {_esas(ev.disturbed)}:"
+                f" mu = {ev.mu:.6g}"
+            )
+        return ev
+
+    def _add_images(self, ev: Evaluation) -> None:
+        seen: set[tuple[int, int]] = set()
+        for g in self.group.elements:
+            I, W = self.group.image(g, ev.inputs), self.group.image(g, ev.disturbed)
+            if (I, W) in seen:
+                continue
+            seen.add((I, W))
+            z = np.full(self.n, np.nan)
+            if ev.z is not None:
+                z[list(g)] = ev.z
+            self._tab_I.append(I)
+            self._tab_W.append(W)
+            self._tab_lo.append(ev.lower)
+            self._tab_z.append(z)
+        self._arr = None
+
+    def _arrays(self) -> tuple[Any, ...]:
+        if self._arr is None:
+            self._arr = (
+                np.array(self._tab_I, dtype=object),
+                np.array(self._tab_W, dtype=object),
+                np.array(self._tab_lo, dtype=float),
+                np.array(self._tab_z, dtype=float).reshape(-1, self.n),
+            )
+        return self._arr
+
+    def node_lower(self, L: int, U: int, k: int | None) -> tuple[float, int]:
+        """Cheap lower bound (no SDP) for completions L <= S <= U with |S| = k (any if None).
+
+        Returns the bound and the index of the table entry that gave it (-1: none).
+        """
+        if not self._tab_I:
+            return 0.0, -1
+        I, W, lo, Z = self._arrays()
+        wmin = L if self.disturbance == "actuator" else self.full
+        ok = np.array([(i & U) == U for i in I], dtype=bool)
+        if not ok.any():
+            return 0.0, -1
+        best, arg = 0.0, -1
+        primal = ok & np.array([(w & ~wmin) == 0 for w in W], dtype=bool)
+        if primal.any():
+            j = int(np.flatnonzero(primal)[np.argmax(lo[primal])])
+            best, arg = float(lo[j]), j
+        has_z = ok & ~np.isnan(Z[:, 0])
+        if has_z.any():
+            wbits = mask_to_gamma(wmin, self.n)
+            c = Z[has_z][:, wbits].sum(axis=1)
+            m = (k - L.bit_count()) if (k is not None and self.disturbance == "actuator") else 0
+            if m > 0:
+                free = mask_to_gamma(U & ~L, self.n)
+                zf = np.sort(Z[has_z][:, free], axis=1)[:, :m]
+                c = c + zf.sum(axis=1)
+            vals = lo[has_z] * np.sqrt(np.clip(c, 0.0, None) * (1.0 - REL_TOL))
+            j2 = int(np.argmax(vals))
+            if vals[j2] > best:
+                best, arg = float(vals[j2]), int(np.flatnonzero(has_z)[j2])
+        return best, arg
+
+    # ------------------------------------------------------------------ one row
+    def _better(self, ev: Evaluation, inc: Evaluation | None) -> bool:
+        if not ev.certified or not math.isfinite(ev.mu):
+            return False
+        if inc is None:
+            return True
+        if ev.mu != inc.mu:
+            return ev.mu < inc.mu
+        return self.group.sort_key(ev.inputs) < self.group.sort_key(inc.inputs)
+
+    def best_known(self, k: int) -> Evaluation | None:
+        """Best memoised leaf with |S| = k within the allowed/required ESAs."""
+        inc = None
+        for ev in self.memo.values():
+            S = ev.inputs
+            if (
+                S.bit_count() == k and ev.disturbed == self.W_of(S)
+                and (S & ~self.allowed) == 0 and (self.required & ~S) == 0
+                and self._better(ev, inc)
+            ):
+                inc = ev
+        return inc
+
+    def row(self, k: int, cutoff: float = math.inf) -> RowOutcome:
+        """Best selection with exactly k ESAs on and mu below ``cutoff``, proven.
+
+        Returns ``best`` None when no selection of this size reaches below ``cutoff`` (then
+        ``lower`` >= cutoff is proven).  On the deadline, ``proven`` is false and ``lower``
+        is the smallest bound of the nodes left open.
+        """
+        n0, s0 = self.nodes, self.sdps
+        L0, U0 = self.required, self.allowed
+        if not L0.bit_count() <= k <= U0.bit_count():
+            return RowOutcome(k, None, math.inf, True, 0, 0)
+        inc = self.best_known(k)
+        if inc is not None and not inc.mu < cutoff:
+            inc = None
+        counter = 0
+        heap: list[tuple[float, int, int, int, int, bool]] = []
+
+        def push(lb: float, L: int, U: int, bounded: bool) -> None:
+            nonlocal counter
+            counter += 1
+            heapq.heappush(heap, (lb, -L.bit_count() - (self.n - U.bit_count()), counter, L, U,
+                                  bounded))
+
+        def pop() -> tuple[float, int, int, int, int, bool]:
+            # until a first incumbent exists, dive: deepest node first, then smallest bound
+            if inc is not None:
+                return heapq.heappop(heap)
+            j = min(range(len(heap)), key=lambda t: (heap[t][1], heap[t][0], heap[t][2]))
+            item = heap[j]
+            heap[j] = heap[-1]
+            heap.pop()
+            heapq.heapify(heap)
+            return item
+
+        push(0.0, L0, U0, False)
+        proven = True
+        uncertain: list[int] = []
+        while heap:
+            thr = min(cutoff, inc.mu if inc is not None else math.inf)
+            if heap[0][0] >= thr:
+                break
+            lb, _, _, L, U, bounded = pop()
+            if lb >= thr:
+                continue
+            self.nodes += 1
+            try:
+                if not self.stabilisable(U):
+                    continue
+                cheap, arg = self.node_lower(L, U, k)
+                lb = max(lb, cheap)
+                if lb >= thr:
+                    continue
+                nL, nU = L.bit_count(), U.bit_count()
+                if nL == k or nU == k:
+                    S = L if nL == k else U
+                    if not self.stabilisable(S):
+                        continue
+                    ev = self.evaluate(S, self.W_of(S))
+                    if ev.mu < cutoff and self._better(ev, inc):
+                        inc = ev
+                        self.log.append(f"row {k}: incumbent {_esas(S)} mu = {ev.mu:.6g}")
+                    elif not ev.certified and ev.lower < thr:
+                        # an SDP that could not be certified proves nothing about S
+                        uncertain.append(S)
+                    continue
+                wmin = L if self.disturbance == "actuator" else self.full
+                leaves = math.comb(nU - nL, k - nL)
+                if not bounded and wmin and leaves >= self.interior_min_leaves:
+                    self.evaluate(U, wmin)
+                    cheap, _ = self.node_lower(L, U, k)
+                    push(max(lb, cheap), L, U, True)
+                    continue
+                self._branch(L, U, k, arg, lb, push)
+            except _Deadline:
+                push(lb, L, U, bounded)
+                proven = False
+                break
+        if uncertain:
+            self.log.append(
+                f"row {k}: SDPs of {[_esas(S) for S in uncertain]} were not certified; the row "
+                "is not proven"
+            )
+        if proven and not uncertain:
+            # every node left has a bound >= the incumbent (or the cutoff)
+            lower = inc.mu if inc is not None else (
+                min(cutoff, heap[0][0]) if heap else cutoff)
+        else:
+            proven = False
+            open_lb = min([h[0] for h in heap] + [0.0 if uncertain else math.inf])
+            lower = min(open_lb, inc.mu) if inc is not None else open_lb
+        return RowOutcome(k, inc, lower, proven, self.nodes - n0, self.sdps - s0)
+
+    def _branch(
+        self, L: int, U: int, k: int, arg: int, lb: float,
+        push: Callable[[float, int, int, bool], None],
+    ) -> None:
+        free = U & ~L
+        stab = self.group.stabiliser([L, U]) if self.group.order > 1 else [tuple(range(self.n))]
+        orbits = element_orbits(stab, free)
+        z = self._arrays()[3][arg] if arg >= 0 else None
+        if z is not None and not np.isnan(z[0]):
+            i = max(_esas(free), key=lambda e: (z[e - 1], -e)) - 1
+        else:
+            i = _esas(free)[0] - 1
+        orbit = next(o for o in orbits if (o >> i) & 1)
+        for cL, cU in ((L | (1 << i), U), (L, U & ~orbit)):
+            if cL.bit_count() <= k <= cU.bit_count():
+                cheap, _ = self.node_lower(cL, cU, k)
+                push(max(lb, cheap), cL, cU, False)
+
+    # ------------------------------------------------------------------ problems
+    def fewest(self, target_mu: float) -> tuple[RowOutcome | None, list[RowOutcome]]:
+        """Fewest ESAs with mu <= target_mu, tie-broken by the smallest mu.
+
+        ``actuator``: rows k = 1, 2, ... until one reaches the target (mu is not monotone in
+        the selection).  ``external``: mu is monotone, so "row k feasible" is monotone in k
+        and is bisected.
+        """
+        cutoff = math.nextafter(target_mu, math.inf)
+        lo = max(1, self.required.bit_count())
+        hi = self.allowed.bit_count()
+        rows: dict[int, RowOutcome] = {}
+
+        def probe(k: int) -> RowOutcome:
+            if k not in rows:
+                rows[k] = self.row(k, cutoff)
+                r = rows[k]
+                self.log.append(
+                    f"row {k}: " + (f"best {_esas(r.best.inputs)} mu = {r.best.mu:.6g}"
+                                    if r.best else f"no selection with mu <= {target_mu:.6g}")
+                    + ("" if r.proven else " (time limit)")
+                )
+            return rows[k]
+
+        if self.disturbance == "external":
+            if hi < lo:
+                return None, []
+            top = probe(hi)
+            if top.best is None:
+                return None, list(rows.values())
+            while lo < hi:
+                mid = (lo + hi) // 2
+                r = probe(mid)
+                if not r.proven:
+                    break
+                if r.best is not None:
+                    hi = mid
+                else:
+                    lo = mid + 1
+            return probe(hi), [rows[k] for k in sorted(rows)]
+        for k in range(lo, hi + 1):
+            r = probe(k)
+            if r.best is not None or not r.proven:
+                return r, [rows[j] for j in sorted(rows)]
+        return None, [rows[j] for j in sorted(rows)]
+
+    def weighted(self, weight: float) -> tuple[RowOutcome | None, list[RowOutcome], float]:
+        """Minimise mu(S) + weight |S| over non-empty S: every row with a cutoff."""
+        best: RowOutcome | None = None
+        best_obj = math.inf
+        rows: list[RowOutcome] = []
+        lower = math.inf
+        lo = max(1, self.required.bit_count())
+        for k in range(lo, self.allowed.bit_count() + 1):
+            r = self.row(k, best_obj - weight * k)
+            rows.append(r)
+            lower = min(lower, r.lower + weight * k)
+            if r.best is not None and r.best.mu + weight * k < best_obj:
+                best_obj = r.best.mu + weight * k
+                best = r
+            if not r.proven:
+                break
+        return best, rows, min(lower, best_obj)
+
+    def front(self) -> list[RowOutcome]:
+        """Every row k = 1..N, shared memo; stops at the deadline (later rows unproven)."""
+        rows = []
+        lo = max(1, self.required.bit_count())
+        for k in range(lo, self.allowed.bit_count() + 1):
+            r = self.row(k)
+            rows.append(r)
+            if not r.proven:
+                break
+        return rows
+
+
+# ---------------------------------------------------------------------- the SDP oracle
+def _decay_dual_solve(
+    model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
+    u_max: float, p_min_eig: float,
+) -> tuple[Synthesis, NDArray[np.float64] | None, float]:
+    """The SDP of designer.lmi without the input LMI, with the decay LMI's multiplier.
+
+    Returns the certified synthesis (re-solved by :func:`solve_mu` when the input bound turns
+    out active), the dual charges z (normalised on W) and the solver's mu (a lower bound on the
+    optimum of this relaxation, hence of the problem with the input LMI).
+    """
+    from designer.solvers.cvxopt_cvxpy import TOLERANCE
+    from designer.solvers.cvxpy_model import build
+
+    prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
+    problem, Pv, Yv, nuv = build(prob)
+    t0 = time.perf_counter()
+    status = "error"
+    try:
+        problem.solve(solver="CVXOPT", abstol=TOLERANCE, reltol=1e-6, feastol=TOLERANCE,
+                      kktsolver="robust")
+        status = str(problem.status)
+    except Exception as exc:  # cvxpy raises SolverError, cvxopt ArithmeticError/ValueError
+        status = f"error: {type(exc).__name__}"
+    wall = time.perf_counter() - t0
+    stats = problem.solver_stats
+    iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
+    if Pv.value is None or Yv.value is None or nuv.value is None or not status.startswith("opt"):
+        return solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig), None, 0.0
+    from designer.solvers.base import SolverResult
+
+    res = SolverResult(np.asarray(Pv.value), np.asarray(Yv.value), float(nuv.value), status,
+                       iters, TOLERANCE, wall, "CVXOPT")
+    P, Y, K = _unscale(model, g, res)
+    cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
+    nu = float(nuv.value)
+    mu_solver = 1.0 / math.sqrt(nu) if nu > 0 else math.inf
+    z = None
+    Z1 = problem.constraints[0].dual_value
+    if Z1 is not None:
+        t = model.state_scaling()
+        Bz = model.Bd_all / t[:, None]
+        zz = np.einsum("ji,jk,ki->i", Bz, np.asarray(Z1), Bz) / alpha
+        zz = np.clip(zz, 0.0, None)
+        s = float(zz[w].sum())
+        if s > 0:
+            z = zz / s
+    if cert.input_ratio > 1.0:
+        return solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig), z, \
+            mu_solver
+    rec = SolveRecord("bnb_node", "CVXOPT", status, iters, TOLERANCE, wall)
+    syn = Synthesis(
+        inputs=g, disturbed=w, alpha=float(alpha), P=P, Y=Y, K=K, mu=cert.mu, mu0=cert.mu0,
+        mu1=cert.mu1, lmi_max_eig=cert.lmi_max_eig, certified=cert.certified, record=rec,
+        mu_solver=mu_solver, input_active=False, input_ratio=cert.input_ratio, reason=cert.reason,
+    )
+    return syn, z, mu_solver
+
+
+def sdp_evaluator(
+    model: Model, alpha: float, *, rho: float, u_max: float, p_min_eig: float = 1e-7,
+    solver: str = "auto", duals: bool = True,
+) -> Evaluator:
+    """The evaluator g(I, W) of the search: one certified SDP per call.
+
+    With ``duals`` (CVXOPT through cvxpy) it also returns the decay LMI's multiplier for the
+    dual transfer bound; otherwise it calls :func:`designer.lmi.solve_mu` with ``solver``.
+    The lower bound is the smaller of the certified and the solver's mu, less ``REL_TOL``.
+    """
+    n = model.n_u
+    use_duals = duals and solver.lower() in ("auto", "cvxopt")
+
+    def evaluate(I: int, W: int) -> Evaluation:
+        g, w = mask_to_gamma(I, n), mask_to_gamma(W, n)
+        if not g.any() or not is_stabilisable(model.A, model.Bu[:, g]):
+            return Evaluation(I, W, math.inf, math.inf, False)
+        if use_duals:
+            syn, z, mu_s = _decay_dual_solve(model, g, w, alpha, rho, u_max, p_min_eig)
+        else:
+            syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
+                           solver=solver)
+            z, mu_s = None, syn.mu_solver
+        if syn.record.status == "unstabilisable":
+            return Evaluation(I, W, math.inf, math.inf, False, None, syn)
+        cands = [v for v in (syn.mu if syn.certified else math.nan, mu_s)
+                 if isinstance(v, float) and math.isfinite(v)]
+        lower = min(cands) * (1.0 - REL_TOL) if cands else 0.0
+        mu = syn.mu if syn.certified else math.inf
+        return Evaluation(I, W, float(mu), float(lower), bool(syn.certified),
+                          z if (z is not None and math.isfinite(mu_s)) else None, syn)
+
+    return evaluate
+
+
+def _build_search(
+    model: Model, alpha: float, *, rho: float, u_max: float, p_min_eig: float,
+    damaged: tuple[int, ...] | list[int], solver: str, deadline: float | None,
+    progress: Progress | None, group: SymmetryGroup | None = None,
+    evaluator: Evaluator | None = None,
+) -> SelectionSearch:
+    n = model.n_u
+    allowed = (1 << n) - 1
+    for e in damaged:
+        if not 1 <= int(e) <= n:
+            raise ExoUserError(
+                f"periods.damaged lists ESA {e}, but the network has ESAs 1..{n}; number ESAs "
+                "from 1"
+            )
+        allowed &= ~(1 << (int(e) - 1))
+    if allowed == 0:
+        raise InfeasibleDesign(
+            f"every ESA (1..{n}) is listed in periods.damaged; nothing is left to select; "
+            "remove repaired ESAs from periods.damaged"
+        )
+    ev = evaluator or sdp_evaluator(model, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
+                                    solver=solver)
+    return SelectionSearch(
+        n, ev, lambda I: is_stabilisable(model.A, model.Bu[:, mask_to_gamma(I, n)]),
+        model.disturbance_model, group=group or network_symmetry_group(model), allowed=allowed,
+        deadline=deadline, progress=progress,
+    )
+
+
+def method_c(
+    model: Model, cfg: Config, progress: Progress | None = None, time_limit: float | None = None,
+) -> MethodResult:
+    """Method C: the proven optimal selection at a fixed alpha.
+
+    With ``cfg.design.target_mu2`` set: the fewest ESAs with mu^2 <= target_mu2, tie-broken
+    by the smallest mu (the paper's Scenario C: alpha = 0.1, mu^2 <= 0.4).  With it None:
+    minimise mu + actuator_weight |S| (the paper's objective with T = 1).  alpha is
+    ``cfg.design.alpha`` or 0.1; ``cfg.periods.damaged`` are forced off.
+
+    Raises
+    ------
+    InfeasibleDesign
+        No selection reaches the target (proven), with the best value found and what to change.
+    ExoUserError
+        The time limit ran out before any selection meeting the target was certified.
+    """
+    t0 = time.perf_counter()
+    d = cfg.design
+    alpha = d.alpha if d.alpha is not None else DEFAULT_ALPHA
+    rho, u_max = cfg.performance.rho, cfg.performance.u_max_N
+    deadline = None if time_limit is None else t0 + float(time_limit)
+    search = _build_search(
+        model, alpha, rho=rho, u_max=u_max, p_min_eig=d.p_min_eig,
+        damaged=tuple(cfg.periods.damaged), solver=d.solver, deadline=deadline,
+        progress=progress,
+    )
+    if d.target_mu2 is not None:
+        target = math.sqrt(d.target_mu2)
+        row, rows = search.fewest(target)
+        if row is None or row.best is None:
+            if rows and not all(r.proven for r in rows):
+                raise ExoUserError(
+                    f"method C: the time limit ({time_limit} s) ran out after {search.sdps} SDPs "
+                    f"before any selection with mu^2 <= {d.target_mu2} was certified at "
+                    f"alpha = {alpha}; give a longer --time-limit"
+                )
+            allowed = search.allowed
+            full = search.evaluate(allowed, search.W_of(allowed))
+            lows = [r.lower for r in rows if math.isfinite(r.lower)]
+            raise InfeasibleDesign(
+                f"method C: no selection of the available ESAs {_esas(allowed)} reaches "
+                f"design.target_mu2 = {d.target_mu2} at alpha = {alpha} (proven: every "
+                f"selection has mu^2 >= {min(lows, default=math.inf) ** 2:.4g}; with every "
+                f"available ESA mu^2 = {full.mu ** 2:.4g}). Raise design.target_mu2, lower "
+                "design.alpha, or repair ESAs listed in periods.damaged"
+            )
+        best = row.best
+        lower, upper = row.lower, best.mu
+        problem = f"fewest ESAs with mu^2 <= {d.target_mu2}"
+    else:
+        w = d.actuator_weight
+        row, rows, lower = search.weighted(w)
+        if row is None or row.best is None:
+            raise InfeasibleDesign(
+                f"method C: no selection of the ESAs {_esas(search.allowed)} is stabilisable "
+                f"with a certified mu at alpha = {alpha}; lower design.alpha"
+            )
+        best = row.best
+        upper = best.mu + w * best.inputs.bit_count()
+        problem = f"minimise mu + {w} |S|"
+    proven = all(r.proven for r in rows)
+    syn = best.synthesis
+    gap = max(upper - lower, 0.0) if proven is False else 0.0
+    if proven:
+        lower = upper
+    result = BnBResult(
+        gamma=mask_to_gamma(best.inputs, model.n_u), synthesis=syn, mu=best.mu, lower=lower,
+        upper=upper, gap=gap, nodes=search.nodes, sdps=search.sdps,
+        wall_s=time.perf_counter() - t0, proven=proven, log=list(search.log),
+    )
+    records = [ev.synthesis.record for ev in search.memo.values() if ev.synthesis is not None]
+    details: dict[str, object] = {
+        "problem": problem, "alpha": alpha, "nodes": result.nodes, "sdps": result.sdps,
+        "lower": result.lower, "upper": result.upper, "gap": result.gap, "proven": proven,
+        "wall_s": result.wall_s, "gamma": result.gamma.astype(int).tolist(),
+        "symmetry_order": search.group.order, "symmetry_rejected": list(search.group.rejected),
+        "rows": [(r.k, r.best.mu if r.best else None, r.lower, r.proven) for r in rows],
+        "log": result.log, "bnb": result,
+    }
+    curve = [(float(r.k), float(r.best.mu)) for r in rows if r.best is not None]
+    return MethodResult("C", syn, result.lower, result.upper, result.gap, curve, records, details)

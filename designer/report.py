@@ -1,0 +1,294 @@
+"""The human-readable side of a design: ``report.md`` and the figures beside it.
+
+The figures follow the paper's Fig. 5-7 (norms of x, p and d over time; ||u(t)||; x1(t)),
+with the firmware's sampled loop drawn over the continuous one, plus the method's curve
+(mu(alpha) for methods A and B, the best mu per number of ESAs for method C).  Everything
+is read from the design document and the simulated traces, so the report cannot disagree
+with design.json.  Figures are drawn with matplotlib's object API (``Figure``, rendered by the
+Agg canvas), so no GUI backend or global pyplot state is involved.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from matplotlib.figure import Figure
+
+from designer.sampled import SampledTrace
+from designer.simulate import Trace
+
+__all__ = ["PAPER_TABLE_I", "plot_curve", "plot_traces", "render_report"]
+
+# The paper's Table I: scenario -> (alpha, mu, sum Gamma, Delta t [s], Gamma)
+PAPER_TABLE_I: dict[str, tuple[float, float, int, float, tuple[int, ...]]] = {
+    "A": (0.169, 0.44, 8, 58.3, (1, 1, 1, 1, 1, 1, 1, 1)),
+    "B": (0.104, 0.62, 3, 189.9, (0, 0, 0, 0, 1, 0, 1, 1)),
+    "C": (0.100, 0.63, 2, 74.4, (0, 0, 0, 1, 0, 0, 0, 1)),
+}
+
+FIGURES = {
+    "norms": "fig_norms.png",
+    "u": "fig_u.png",
+    "x1": "fig_x1.png",
+    "curve": "fig_curve.png",
+}
+
+
+def _fmt(v: Any, digits: int = 4) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def plot_traces(
+    directory: Path,
+    cont: Trace,
+    sampled: Mapping[str, SampledTrace],
+    *,
+    bound_p: float,
+    force_limit: float,
+    title: str,
+) -> list[str]:
+    """Write Fig. 5-7 analogues into ``directory``; returns the file names written."""
+    written = []
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    ax.plot(cont.t, cont.norm("x"), label="||x(t)||")
+    ax.plot(cont.t, cont.norm("p"), label="||p(t)||")
+    ax.plot(cont.t, cont.norm("d"), label="||d(t)||", alpha=0.7)
+    if "linear" in sampled:
+        s = sampled["linear"]
+        ax.plot(s.t, s.norm("p"), "--", label="||p|| sampled loop")
+    ax.axhline(bound_p, color="k", lw=0.8, ls=":", label="mu rho (certified bound)")
+    ax.set_xlabel("t [s]")
+    ax.set_title(f"{title}: norms of x, p and d (cf. paper Fig. 5)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(directory / FIGURES["norms"], dpi=110)
+    written.append(FIGURES["norms"])
+
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    ax.plot(cont.t, cont.norm("u"), label="||u(t)|| continuous")
+    for name, s in sampled.items():
+        ax.plot(s.t, s.norm("u"), "--", label=f"||u|| sampled ({name})")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("N")
+    ax.set_title(f"{title}: input norm (cf. paper Fig. 6); per-ESA limit {force_limit:.3g} N")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(directory / FIGURES["u"], dpi=110)
+    written.append(FIGURES["u"])
+
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    ax.plot(cont.t, cont.x[:, 0], label="x1(t) continuous")
+    for name, s in sampled.items():
+        ax.plot(s.t, s.x[:, 0], "--", label=f"x1 sampled ({name})")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("m")
+    ax.set_title(f"{title}: first state x1(t) (cf. paper Fig. 7)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(directory / FIGURES["x1"], dpi=110)
+    written.append(FIGURES["x1"])
+    return written
+
+
+def plot_curve(path: Path, curve: Sequence[Sequence[float]], method: str) -> None:
+    """The method's curve: mu(alpha) (A, B) or the best mu per number of ESAs (C)."""
+    xs = [c[0] for c in curve]
+    ys = [c[1] for c in curve]
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
+    ax.plot(xs, ys, "o-")
+    if method == "C":
+        ax.set_xlabel("number of active ESAs k")
+        ax.set_ylabel("best certified mu")
+        ax.set_title("best mu with k ESAs (proven)")
+    else:
+        ax.set_xlabel("alpha")
+        ax.set_ylabel("certified mu")
+        ax.set_title("mu(alpha)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def _esas(gamma: Sequence[int]) -> str:
+    return "{" + ", ".join(str(i + 1) for i, g in enumerate(gamma) if g) + "}"
+
+
+def _paper_section(doc: Mapping[str, Any]) -> str:
+    method = doc["method"]
+    p0 = doc["periods"][0]
+    cfg = doc["config"]
+    paper = PAPER_TABLE_I[method]
+    wall = sum(r.get("wall_s") or 0.0 for r in doc["solver"])
+    rows = [
+        ["paper", paper[0], paper[1], paper[2], paper[3], _esas(paper[4])],
+        ["this design", p0["alpha"], p0["mu"], sum(p0["gamma"]), wall, _esas(p0["gamma"])],
+    ]
+    net = cfg["network"]
+    topo = f"{net['fibres']} fibre(s) of {net['esas_per_fibre']} ESAs"
+    notes = [
+        f"Topology: {topo}. The paper's wording allows a 16-mass chain or two fibres of 4 ESAs; "
+        "the default is the chain, the only reading under which Table I's selections are "
+        "stabilising.",
+        f"Disturbance model: `{cfg['performance']['disturbance_model']}`. With the disturbance "
+        "on every channel (`external`) no proper subset reaches the paper's targets; with it "
+        "entering through the active ESAs (`actuator`, the force map's offset and "
+        "linearisation error) subsets give paper-like values.",
+        "Signs: the paper's first LMI implies u = -Y P^-1 x while its output LMI carries "
+        "C P + D Y; here u = -K x throughout and the output term is C P - D_S Y, with only the "
+        "applied inputs in p.",
+        "mu is certified from P and K after every solve (mu0, mu1 recomputed from the LMIs), "
+        "never taken from a solver's objective or status.",
+        "alpha: mu decreases with alpha while u_max is inactive, so 'best alpha' depends on "
+        f"the search cap (design.alpha_max = {cfg['design']['alpha_max']}); the mu(alpha) "
+        "curve is reported instead of a single optimum.",
+        "Time: the paper used YALMIP + MOSEK on a 2017 laptop; Delta t here is the wall time "
+        "of this machine's solver stages, summed.",
+    ]
+    return (
+        "## Differences from the paper (Table I, Scenario " + method + ")\n\n"
+        + _table(["", "alpha", "mu", "sum Gamma", "Delta t [s]", "Gamma"], rows)
+        + "\n\n"
+        + "\n".join(f"- {n}" for n in notes)
+        + "\n"
+    )
+
+
+def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
+    """report.md for a design document, referencing the figure files by name."""
+    cfg = doc["config"]
+    perf = cfg["performance"]
+    ver = doc["verification"]
+    out = [
+        f"# Design report: {cfg['name']}",
+        "",
+        f"- design hash: `{doc['hash']}`",
+        f"- method: {doc['method']}; created {doc['created']}",
+        f"- overrides from the command line: {doc.get('overrides') or 'none'}",
+        f"- verification: **{'passed' if ver['passed'] else 'FAILED'}**",
+        "",
+        "## Result",
+        "",
+    ]
+    rows = []
+    for j, p in enumerate(doc["periods"]):
+        b = p["bounds"]
+        rows.append(
+            [j, _esas(p["gamma"]), sum(p["gamma"]), p["alpha"], p["mu"],
+             None if p["mu"] is None else p["mu"] ** 2, p["mu0"], p["mu1"],
+             b.get("lower"), b.get("upper"), b.get("gap")]
+        )
+    out.append(_table(
+        ["period", "active ESAs", "sum Gamma", "alpha", "mu", "mu^2", "mu0", "mu1",
+         "lower", "upper", "gap"], rows))
+    out += ["", "## Certificate: largest eigenvalue of each LMI (<= 0 holds)", ""]
+    out.append(_table(
+        ["period", "decay", "output", "input", "lambda_min(P)"],
+        [[j, p["lmi_max_eig"].get("decay"), p["lmi_max_eig"].get("output"),
+          p["lmi_max_eig"].get("input"), p["lmi_max_eig"].get("p_min")]
+         for j, p in enumerate(doc["periods"])]))
+    sim, smp = ver["sim"], ver["sampled"]
+    out += [
+        "",
+        "Eigenvalues are those of the LMIs in the solver's scaled coordinates x = T z, at the "
+        "mu0, mu1 the method claimed.",
+        "",
+        "## Verification",
+        "",
+        f"Continuous closed loop, d(t) = {cfg['simulation']['disturbance_amplitude_N']} "
+        f"cos({cfg['simulation']['disturbance_omega_rad_s']} t) on every disturbance channel, "
+        f"x0 = 0, t in [0, {sim['t_end']}] s (exact discretisation):",
+        "",
+        _table(
+            ["check", "value", "limit", "ok"],
+            [
+                ["Hurwitz: max Re(eig)", ver["max_real_eig"], "< 0", ver["hurwitz"]],
+                ["max ||p(t)||", sim["max_p_norm"], sim["bound_p"],
+                 sim["max_p_norm"] <= sim["bound_p"] * (1 + 1e-6)],
+                ["max ||u(t)|| [N]", sim["max_u_norm"], sim["u_max"],
+                 sim["max_u_norm"] <= sim["u_max"] * (1 + 1e-6)],
+                ["max |u_i(t)| [N]", sim["max_abs_u"], "(informative)", None],
+            ],
+        ),
+        "",
+        f"The firmware's loop: sampled at {smp['rate_hz']} Hz (ZOH), alpha-beta estimator "
+        f"(a = {_fmt(doc['estimator']['alpha'])}, b = {_fmt(doc['estimator']['beta'])}, "
+        f"critically damped at {_fmt(doc['estimator']['bandwidth_hz'])} Hz), positions only:",
+        "",
+        _table(
+            ["quantity", "value"],
+            [
+                ["spectral radius of the augmented loop", f"{smp['spectral_radius']:.8f}"],
+                ["mu_sampled = max ||p_k|| / rho", smp["mu_sampled"]],
+                ["continuous simulation max ||p|| / rho", smp["mu_continuous_sim"]],
+                ["margin 1 - mu_sampled / mu (>= -tolerance passes)", smp["margin"]],
+                ["tolerance", smp["tolerance"]],
+                ["deviation from the continuous simulation", smp["deviation"]],
+                ["per-ESA force range [N]", smp["force_limit_N"]],
+                ["max |u_i| demanded [N]", smp["max_abs_u_demand"]],
+                ["disturbance amplitude with no saturation [N]", smp["linear_amplitude_N"]],
+                ["saturates at the configured amplitude", smp["saturates"]],
+                ["mu with saturation", smp["mu_saturated"]],
+                ["saturation judged (performance.per_actuator_limit)", smp["saturation_judged"]],
+                ["sampled check ok", smp["ok"]],
+            ],
+        ),
+        "",
+    ]
+    if smp["saturates"] and not smp["saturation_judged"]:
+        out += [
+            f"**Note:** the configured disturbance needs up to {_fmt(smp['max_abs_u_demand'])} N "
+            f"per ESA but the force-voltage map gives only {_fmt(smp['force_limit_N'])} N; the "
+            "certificate holds for disturbance amplitudes up to "
+            f"{_fmt(smp['linear_amplitude_N'])} N, where no ESA saturates. Set "
+            "`performance.per_actuator_limit = true` to make this a pass criterion.",
+            "",
+        ]
+    if ver.get("reasons"):
+        out += ["Failures:", ""] + [f"- {r}" for r in ver["reasons"]] + [""]
+    out += ["## Solver records", ""]
+    out.append(_table(
+        ["stage", "solver", "status", "iterations", "tolerance", "wall [s]"],
+        [[r.get("stage"), r.get("solver"), r.get("status"), r.get("iterations"),
+          r.get("tolerance"), r.get("wall_s")] for r in doc["solver"][:60]]))
+    if len(doc["solver"]) > 60:
+        out.append(f"\n({len(doc['solver']) - 60} more records in design.json)")
+    if doc.get("curve"):
+        xlabel = "k (ESAs)" if doc["method"] == "C" else "alpha"
+        out += ["", "## Curve", "", _table([xlabel, "mu"], doc["curve"])]
+    out += ["", "## Figures", ""]
+    out += [f"![{f}]({f})" for f in figures]
+    out += ["", _paper_section(doc)]
+    out += [
+        "## Output p and input u",
+        "",
+        f"p = C x + D_S u with C = [{perf['position_weight']} I, {perf['velocity_weight']} I], "
+        f"D = [{perf['input_weight']} I; 0]; rho = {perf['rho']}, u_max = {perf['u_max_N']} N.",
+        "",
+    ]
+    return "\n".join(out)

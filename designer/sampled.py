@@ -1,0 +1,192 @@
+"""The loop as the firmware runs it: sampled, estimated, saturated, with the gains it stores.
+
+Per control tick k (t_k = k Ts), in this order, exactly as the firmware core does it:
+
+1. measure the positions y_k = x_p(t_k) (optionally rounded to the ADC quantum);
+2. update the alpha-beta estimator (designer/estimator.py) with y_k, giving x̂_k, v̂_k;
+3. u_k = -K [x̂_k; v̂_k] (only active ESAs have non-zero rows), then clip every ESA to
+   [-f_max, f_max] (the force range of the force-voltage map);
+4. hold u_k constant over [t_k, t_k + Ts) (zero-order hold on the PWM).
+
+The plant between ticks is propagated exactly: ZOH for u and, for the disturbance
+d(t) = a cos(w t), an oscillator appended to the state, so d varies continuously between
+ticks as it does in reality.  The estimator starts at x̂ = v̂ = 0, the plant at x = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import NDArray
+
+from designer.estimator import AlphaBeta, estimator_matrices, estimator_step
+from designer.model import Model, selection_vector
+from designer.simulate import full_gain, oscillator_system
+
+__all__ = [
+    "SampledTrace",
+    "augmented_loop",
+    "discretise",
+    "simulate_sampled",
+    "spectral_radius",
+]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SampledTrace:
+    """Every tick of a sampled-loop run (row k is tick k at time t[k]).
+
+    Attributes
+    ----------
+    t : (n_k,) tick times, s
+    x : (n_k, n_x) plant state at the tick, before the input of that tick acts
+    y : (n_k, n_mass) measured positions (after ADC rounding when a quantum is given)
+    xhat, vhat : (n_k, n_mass) estimates after the update of that tick
+    u_demand : (n_k, n_u) -K [x̂; v̂] before saturation, N
+    u : (n_k, n_u) applied (saturated) force held over the tick, N
+    d : (n_k, n_d) disturbance at the tick, N
+    p : (n_k, n_p) performance output C x + D u at the tick
+    saturated : bool, whether any ESA hit its force limit
+    """
+
+    t: Array
+    x: Array
+    y: Array
+    xhat: Array
+    vhat: Array
+    u_demand: Array
+    u: Array
+    d: Array
+    p: Array
+    saturated: bool
+
+    def norm(self, name: str) -> Array:
+        """Euclidean norm over channels at every tick."""
+        return np.linalg.norm(getattr(self, name), axis=1)
+
+
+def discretise(A: Array, B: Array, Ts: float) -> tuple[Array, Array]:
+    """Zero-order-hold discretisation (Ad, Bd) of x' = A x + B u at period Ts (exact)."""
+    n, m = B.shape
+    blk = np.zeros((n + m, n + m))
+    blk[:n, :n] = A
+    blk[:n, n:] = B
+    E = sla.expm(blk * Ts)
+    return E[:n, :n], E[:n, n:]
+
+
+def augmented_loop(
+    model: Model, K: object, gamma: object, gains: AlphaBeta
+) -> Array:
+    """The linear sampled loop (no saturation) as one matrix on z_k = [x_k; x̂_{k-1}; v̂_{k-1}].
+
+    Its spectral radius decides the stability of the loop the firmware runs.
+    """
+    g = selection_vector(gamma, model.n_u)
+    Kf = full_gain(K, g, model.n_u, model.n_x)
+    n_m = model.n_mass
+    Ad, Bud = discretise(model.A, model.Bu, gains.Ts)
+    F, G = estimator_matrices(n_m, gains)
+    Cy = np.hstack([np.eye(n_m), np.zeros((n_m, model.n_x - n_m))])
+    # estimate after the update: e_k = F e_{k-1} + G Cy x_k ; u_k = -K e_k
+    n_z = model.n_x + 2 * n_m
+    E = np.hstack([G @ Cy, F])  # e_k as a function of z_k
+    U = -Kf @ E  # u_k as a function of z_k
+    Phi = np.zeros((n_z, n_z))
+    Phi[: model.n_x] = np.hstack([Ad, np.zeros((model.n_x, 2 * n_m))]) + Bud @ U
+    Phi[model.n_x :] = E
+    return Phi
+
+
+def spectral_radius(M: Array) -> float:
+    """Largest eigenvalue magnitude."""
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def simulate_sampled(
+    model: Model,
+    K: object,
+    gamma: object,
+    gains: AlphaBeta,
+    *,
+    t_end: float,
+    amplitude: float,
+    omega: float,
+    force_limit: float | None,
+    adc_quantum: float | None = None,
+) -> SampledTrace:
+    """Simulate the firmware's loop tick by tick (see the module docstring for the order).
+
+    Parameters
+    ----------
+    model : Model
+        The network; its ``Bd(gamma)`` says where the disturbance enters.
+    K : array
+        n_u x n_x (zero rows for inactive ESAs) or n_s x n_x; pass the quantised gains the
+        firmware stores to see their effect.
+    gamma : sequence of 0/1
+        The active ESAs.
+    gains : AlphaBeta
+        Estimator gains and the control rate (Ts = gains.Ts).
+    t_end : float
+        Duration, s; ticks at 0, Ts, ..., <= t_end.
+    amplitude, omega : float
+        d(t) = amplitude cos(omega t) on every disturbance channel.
+    force_limit : float or None
+        Per-ESA saturation |u_i| <= force_limit, N; None for the linear loop.
+    adc_quantum : float or None
+        Position resolution, m per count; None for exact positions.
+
+    Returns
+    -------
+    SampledTrace
+        States, measurements, estimates, demanded and applied inputs at every tick.
+    """
+    g = selection_vector(gamma, model.n_u)
+    Kf = full_gain(K, g, model.n_u, model.n_x)
+    Bd = model.Bd(g)
+    n_x, n_u, n_m = model.n_x, model.n_u, model.n_mass
+    Ts = gains.Ts
+    # exact propagator of [x; cos; sin] under a held u (Van Loan block exponential)
+    H = oscillator_system(model.A, Bd, amplitude, omega)
+    n_h = n_x + 2
+    blk = np.zeros((n_h + n_u, n_h + n_u))
+    blk[:n_h, :n_h] = H
+    blk[:n_x, n_h:] = model.Bu
+    E = sla.expm(blk * Ts)
+    Phi, Gam = E[:n_h, :n_h], E[:n_h, n_h:]
+    n_k = int(np.floor(t_end / Ts + 1e-9)) + 1
+    t = np.arange(n_k) * Ts
+    xs = np.empty((n_k, n_x))
+    ys = np.empty((n_k, n_m))
+    xh = np.empty((n_k, n_m))
+    vh = np.empty((n_k, n_m))
+    ud = np.empty((n_k, n_u))
+    ua = np.empty((n_k, n_u))
+    xi = np.zeros(n_h)
+    xhat = np.zeros(n_m)
+    vhat = np.zeros(n_m)
+    saturated = False
+    for k in range(n_k):
+        xi[n_x], xi[n_x + 1] = np.cos(omega * t[k]), np.sin(omega * t[k])
+        x = xi[:n_x]
+        y = x[:n_m]
+        if adc_quantum is not None:
+            y = np.round(y / adc_quantum) * adc_quantum
+        xhat, vhat = estimator_step(xhat, vhat, y, gains)
+        demand = -Kf @ np.concatenate([xhat, vhat])
+        applied = demand
+        if force_limit is not None:
+            applied = np.clip(demand, -force_limit, force_limit)
+            saturated = saturated or bool(np.any(applied != demand))
+        xs[k], ys[k], xh[k], vh[k], ud[k], ua[k] = x, y, xhat, vhat, demand, applied
+        xi = Phi @ xi + Gam @ applied
+    d = amplitude * np.cos(omega * t)[:, None] * np.ones(Bd.shape[1])
+    p = xs @ model.C.T + ua @ model.D.T
+    return SampledTrace(
+        t=t, x=xs, y=ys, xhat=xh, vhat=vh, u_demand=ud, u=ua, d=d, p=p, saturated=saturated
+    )

@@ -1,0 +1,238 @@
+"""The inner SDP as sparse conic data, built directly (no cvxpy), for one or more subsystems.
+
+The problem (scaled coordinates, mu1 = 1, nu = 1/mu0) is the one of :mod:`designer.lmi`:
+
+    maximise nu  s.t. for every subsystem i
+        -(A_i P_i + P_i A_i' - B_i Y_i - Y_i' B_i' + alpha P_i + (nu/alpha) W_i W_i') >= 0,
+        [P_i, (C_i P_i - D_i Y_i)'; C_i P_i - D_i Y_i, I] >= 0,
+        [(u_max^2/rho^2) P_i, Y_i'; Y_i, nu I] >= 0      (only when ``with_input``),
+        P_i - eps I >= 0                                  (only when ``with_pmin``),
+
+with one nu shared by all subsystems.  One subsystem is the generic problem; several arise
+when :mod:`designer.structured_symmetry` has proved the problem block diagonal.  Why build it
+by hand: cvxpy's canonicalisation is cheap here, but going direct lets the same data feed
+CVXOPT (interior point, accurate) and SCS (first order, whose factorisation of this very sparse
+map is cheap at 128 states), and lets one subsystem's P, Y be read back without cvxpy.
+
+Each LMI is a sparse affine map x -> F0 + F x onto the column-major ``vec`` of a symmetric
+matrix, with x = [svec-free lower triangle of each P_i, vec(Y_i) column-major, ..., nu].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+__all__ = ["ConicData", "Lmi", "Subsystem", "build_conic", "split_solution"]
+
+Array = NDArray[np.float64]
+Sparse = sp.csc_matrix
+
+
+@dataclass(frozen=True)
+class Subsystem:
+    """Data of one block of the SDP, already scaled and reduced.
+
+    Attributes
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, s)
+        Inputs acting on this block (s may be 0).
+    W : ndarray, shape (n, d)
+        Disturbance columns acting on this block (d may be 0).
+    C : ndarray, shape (r, n)
+    D : ndarray, shape (r, s)
+        Any factor of the output Gram [C D]'[C D]; only the Gram matters to the output LMI.
+    """
+
+    A: Array
+    B: Array
+    W: Array
+    C: Array
+    D: Array
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def s(self) -> int:
+        return self.B.shape[1]
+
+
+@dataclass(frozen=True)
+class Lmi:
+    """One LMI F0 + F x >= 0 of size ``k``: ``F`` is (k*k, m) sparse, ``F0`` is (k*k,)."""
+
+    name: str
+    k: int
+    F: Sparse
+    F0: Array
+
+
+@dataclass(frozen=True)
+class ConicData:
+    """The whole SDP: minimise c'x subject to every LMI; ``offsets`` locate P_i, Y_i, nu."""
+
+    c: Array
+    lmis: list[Lmi]
+    offsets: list[tuple[int, int, int]]  # (P start, Y start, end) per subsystem
+    sizes: list[tuple[int, int]]  # (n, s) per subsystem
+    nu_index: int
+
+    @property
+    def m(self) -> int:
+        return self.c.shape[0]
+
+
+def _tril_index(n: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Row and column of the free entries of a symmetric n x n matrix (lower, column-major)."""
+    cols, rows = np.triu_indices(n)  # triu of the transpose = tril, ordered by column
+    return rows, cols
+
+
+def _duplication(n: int) -> Sparse:
+    """D with vec(P) = D p for p the lower-triangle entries of symmetric P (column-major)."""
+    rows, cols = _tril_index(n)
+    k = np.arange(rows.size)
+    r1 = rows + cols * n
+    r2 = cols + rows * n
+    off = rows != cols
+    data = np.ones(rows.size + int(off.sum()))
+    ri = np.concatenate([r1, r2[off]])
+    ci = np.concatenate([k, k[off]])
+    return sp.csc_matrix((data, (ri, ci)), shape=(n * n, rows.size))
+
+
+def _commutation(p: int, q: int) -> Sparse:
+    """T with vec(X') = T vec(X) for X of shape (p, q)."""
+    i, j = np.meshgrid(np.arange(p), np.arange(q), indexing="ij")
+    src = (i + j * p).ravel()
+    dst = (j + i * q).ravel()
+    return sp.csc_matrix((np.ones(src.size), (dst, src)), shape=(p * q, p * q))
+
+
+def _embed(k: int, r0: int, c0: int, p: int, q: int) -> Sparse:
+    """E with vec(M) = E vec(X) for M (k x k) zero except the block X (p x q) at (r0, c0)."""
+    i, j = np.meshgrid(np.arange(p), np.arange(q), indexing="ij")
+    src = (i + j * p).ravel()
+    dst = ((r0 + i) + (c0 + j) * k).ravel()
+    return sp.csc_matrix((np.ones(src.size), (dst, src)), shape=(k * k, p * q))
+
+
+def _vec(X: Array) -> Array:
+    return np.asarray(X, dtype=float).reshape(-1, order="F")
+
+
+def _place(F_blocks: list[tuple[Sparse, int]], m: int, rows: int) -> Sparse:
+    """Assemble column blocks (matrix, first column) into one (rows, m) sparse map."""
+    out = sp.csc_matrix((rows, m))
+    for block, start in F_blocks:
+        pad_l = sp.csc_matrix((rows, start))
+        pad_r = sp.csc_matrix((rows, m - start - block.shape[1]))
+        out = out + sp.hstack([pad_l, block, pad_r], format="csc")
+    return out
+
+
+def build_conic(
+    subsystems: list[Subsystem],
+    alpha: float,
+    *,
+    u2_over_rho2: float,
+    p_min_eig: float,
+    with_input: bool,
+    with_pmin: bool = True,
+) -> ConicData:
+    """The conic data of the SDP for ``subsystems`` sharing one nu.
+
+    Parameters
+    ----------
+    subsystems : list of Subsystem
+        Independent blocks; each gets its own P_i, Y_i.
+    alpha : float
+        Decay rate, > 0.
+    u2_over_rho2 : float
+        Coefficient of P in the input LMI.
+    p_min_eig : float
+        eps of P_i >= eps I.
+    with_input, with_pmin : bool
+        Whether the input LMI and the P >= eps I LMI are imposed.
+
+    Returns
+    -------
+    ConicData
+    """
+    offsets: list[tuple[int, int, int]] = []
+    pos = 0
+    for sub in subsystems:
+        n, s = sub.n, sub.s
+        p0 = pos
+        y0 = p0 + n * (n + 1) // 2
+        pos = y0 + s * n
+        offsets.append((p0, y0, pos))
+    nu_index = pos
+    m = pos + 1
+    lmis: list[Lmi] = []
+    for idx, (sub, (p0, y0, _)) in enumerate(zip(subsystems, offsets, strict=True)):
+        n, s = sub.n, sub.s
+        Dup = _duplication(n)
+        In = sp.identity(n, format="csc")
+        Aa = sp.csc_matrix(sub.A + 0.5 * alpha * np.eye(n))
+        Tn = _commutation(n, n)
+        # decay: -(Aa P + P Aa' - B Y - Y'B' + nu/alpha W W')
+        lyap = (sp.kron(In, Aa) + sp.kron(Aa, In)) @ Dup
+        blocks: list[tuple[Sparse, int]] = [(-lyap, p0)]
+        if s:
+            BY = sp.kron(In, sp.csc_matrix(sub.B))
+            blocks.append(((BY + Tn @ BY).tocsc(), y0))
+        WW = sub.W @ sub.W.T
+        blocks.append((sp.csc_matrix(-_vec(WW)[:, None] / alpha), nu_index))
+        lmis.append(Lmi(f"decay[{idx}]", n, _place(blocks, m, n * n), np.zeros(n * n)))
+        # output: [P, G'; G, I] with G = C P - D Y
+        r = sub.C.shape[0]
+        k = n + r
+        E11 = _embed(k, 0, 0, n, n)
+        E21 = _embed(k, n, 0, r, n)
+        E12 = _embed(k, 0, n, n, r)
+        Tg = _commutation(r, n)
+        G_P = sp.kron(In, sp.csc_matrix(sub.C)) @ Dup
+        F_P = E11 @ Dup + (E21 + E12 @ Tg) @ G_P
+        blocks = [(F_P.tocsc(), p0)]
+        if s:
+            G_Y = -sp.kron(In, sp.csc_matrix(sub.D))
+            blocks.append((((E21 + E12 @ Tg) @ G_Y).tocsc(), y0))
+        F0 = _embed(k, n, n, r, r) @ _vec(np.eye(r))
+        lmis.append(Lmi(f"output[{idx}]", k, _place(blocks, m, k * k), F0))
+        if with_input and s:
+            k = n + s
+            E11 = _embed(k, 0, 0, n, n)
+            E21 = _embed(k, n, 0, s, n)
+            E12 = _embed(k, 0, n, n, s)
+            Ty = _commutation(s, n)
+            blocks = [((u2_over_rho2 * E11 @ Dup).tocsc(), p0), ((E21 + E12 @ Ty).tocsc(), y0)]
+            blocks.append((sp.csc_matrix(_embed(k, n, n, s, s) @ _vec(np.eye(s))[:, None]),
+                           nu_index))
+            lmis.append(Lmi(f"input[{idx}]", k, _place(blocks, m, k * k), np.zeros(k * k)))
+        if with_pmin:
+            lmis.append(Lmi(f"pmin[{idx}]", n, _place([(Dup, p0)], m, n * n),
+                            -p_min_eig * _vec(np.eye(n))))
+    c = np.zeros(m)
+    c[nu_index] = -1.0
+    return ConicData(c, lmis, offsets, [(s.n, s.s) for s in subsystems], nu_index)
+
+
+def split_solution(data: ConicData, x: Array) -> tuple[list[Array], list[Array], float]:
+    """P_i, Y_i of every subsystem and nu from a solution vector ``x``."""
+    Ps: list[Array] = []
+    Ys: list[Array] = []
+    for (p0, y0, end), (n, s) in zip(data.offsets, data.sizes, strict=True):
+        P = np.zeros((n, n))
+        rows, cols = _tril_index(n)
+        P[rows, cols] = x[p0:y0]
+        P[cols, rows] = x[p0:y0]
+        Ps.append(P)
+        Ys.append(np.asarray(x[y0:end]).reshape((s, n), order="F"))
+    return Ps, Ys, float(x[data.nu_index])

@@ -1,0 +1,342 @@
+#include "app.h"
+
+#include "protocol.h"
+
+/* Largest frame each way, before COBS.  Host->device frames are at most 4 payload bytes. */
+#define TX_RAW_MAX (EXO_PROTO_HEADER_LEN + EXO_TELEMETRY_LEN + EXO_PROTO_CRC_LEN)
+#define TX_ENC_MAX (TX_RAW_MAX + TX_RAW_MAX / 254u + 2u)
+#define RX_RAW_MAX 24u
+#define RX_ENC_MAX (RX_RAW_MAX + 2u)
+
+#if (EXO_PROTO_HEADER_LEN + EXO_INFO_LEN + EXO_PROTO_CRC_LEN) > TX_RAW_MAX
+#error "the info frame is larger than the telemetry frame: size TX_RAW_MAX by the larger one"
+#endif
+#if TX_RAW_MAX > EXO_PROTO_MAX_FRAME
+#error "a telemetry frame of this design exceeds the protocol's max_frame_bytes"
+#endif
+
+exo_app_t exo_app;
+
+static uint8_t tx_raw[TX_RAW_MAX];
+static uint8_t tx_enc[TX_ENC_MAX];
+static uint8_t rx_enc[RX_ENC_MAX];
+static uint8_t rx_raw[RX_RAW_MAX];
+static uint8_t rx_len;
+static uint8_t rx_overlong; /* the frame being received did not fit: drop it at its 0x00 */
+
+static uint8_t *payload(void) { return &tx_raw[EXO_PROTO_HEADER_LEN]; }
+
+/* Header, CRC, COBS, then all-or-nothing into the UART ring; 1 if queued.  The sequence
+ * number advances even for a dropped frame, so that the host counts it as lost. */
+static uint8_t send_frame(uint8_t type, uint8_t len) {
+    tx_raw[EXO_HDR_OFF_VERSION] = EXO_PROTO_VERSION;
+    tx_raw[EXO_HDR_OFF_TYPE] = type;
+    exo_put_u16(&tx_raw[EXO_HDR_OFF_SEQ], exo_app.tx_seq++);
+    exo_put_u32(&tx_raw[EXO_HDR_OFF_TIMESTAMP_US], exo_app.tick_us);
+    uint8_t n = (uint8_t)(EXO_PROTO_HEADER_LEN + len);
+    exo_put_u32(&tx_raw[n], exo_crc32(tx_raw, n));
+    size_t m = exo_cobs_encode(tx_raw, (size_t)n + EXO_PROTO_CRC_LEN, tx_enc);
+    if (hal_uart_write(tx_enc, (uint16_t)m) == 0) {
+        exo_app.count.tx_dropped++;
+        return 0;
+    }
+    return 1;
+}
+
+uint8_t exo_app_flags(void) {
+    uint8_t f = 0;
+    if (exo_app.running) {
+        f |= EXO_FLAG_RUNNING;
+    }
+    if (exo_app.rot.automatic) {
+        f |= EXO_FLAG_AUTO;
+    }
+    if (exo_app.safe) {
+        f |= EXO_FLAG_SAFE;
+    }
+    if (EXO_HEARTBEAT_TICKS > 0) {
+        f |= EXO_FLAG_HEARTBEAT;
+    }
+    return f;
+}
+
+static void send_info(void) {
+    const exo_tables_t *T = hal_tables();
+    uint8_t *p = payload();
+    for (uint8_t i = 0; i < 32u; i++) {
+        p[EXO_INFO_OFF_DESIGN_HASH + i] = hal_flash_u8(&T->design_hash[i]);
+    }
+    exo_put_u16(&p[EXO_INFO_OFF_FW_VERSION], EXO_FW_VERSION);
+    exo_put_u32(&p[EXO_INFO_OFF_TABLE_CRC], exo_app.table_crc);
+    p[EXO_INFO_OFF_NX] = EXO_NX;
+    p[EXO_INFO_OFF_NU] = EXO_NU;
+    p[EXO_INFO_OFF_N_PERIODS] = EXO_NP;
+    exo_put_u16(&p[EXO_INFO_OFF_CONTROL_RATE_HZ], EXO_CONTROL_RATE_HZ);
+    exo_put_u32(&p[EXO_INFO_OFF_POSITION_LSB], EXO_POSITION_LSB_F32);
+    exo_put_u32(&p[EXO_INFO_OFF_VELOCITY_LSB], EXO_VELOCITY_LSB_F32);
+    exo_put_u32(&p[EXO_INFO_OFF_FORCE_LSB], EXO_FORCE_LSB_F32);
+    p[EXO_INFO_OFF_RESET_CAUSE] = exo_app.reset_cause;
+    (void)send_frame(EXO_FRAME_INFO, EXO_INFO_LEN);
+}
+
+static void send_ack(uint8_t type, uint16_t seq, uint8_t result) {
+    uint8_t *p = payload();
+    p[EXO_ACK_OFF_COMMAND_TYPE] = type;
+    exo_put_u16(&p[EXO_ACK_OFF_COMMAND_SEQ], seq);
+    p[EXO_ACK_OFF_RESULT] = result;
+    (void)send_frame(EXO_FRAME_ACK, EXO_ACK_LEN);
+}
+
+static void send_telemetry(void) {
+    uint8_t *p = payload();
+    exo_put_u32(&p[EXO_TELEMETRY_OFF_TICK], exo_app.tick);
+    p[EXO_TELEMETRY_OFF_PERIOD] = exo_app.rot.period;
+    p[EXO_TELEMETRY_OFF_FLAGS] = exo_app_flags();
+    exo_put_u16(&p[EXO_TELEMETRY_OFF_ACTIVE_MASK], hal_flash_u16(&hal_tables()->mask[exo_app.rot.period]));
+    exo_put_u16(&p[EXO_TELEMETRY_OFF_FAULT], exo_app.faults.latched);
+    for (uint8_t i = 0; i < EXO_NX; i++) {
+        exo_put_u16(&p[EXO_TELEMETRY_OFF_X_HAT + 2u * i], (uint16_t)exo_app.ctl.x[i]);
+    }
+    for (uint8_t i = 0; i < EXO_NU; i++) {
+        exo_put_u16(&p[EXO_TELEMETRY_OFF_U + 2u * i], (uint16_t)exo_app.ctl.u[i]);
+    }
+    (void)send_frame(EXO_FRAME_TELEMETRY, EXO_TELEMETRY_LEN);
+}
+
+static void send_fault_events(void) {
+    uint16_t detail;
+    uint32_t tick;
+    uint16_t bit;
+    while ((bit = exo_fault_next_event(&exo_app.faults, &detail, &tick)) != 0) {
+        uint8_t *p = payload();
+        exo_put_u16(&p[EXO_FAULT_EVENT_OFF_FAULT], bit);
+        exo_put_u16(&p[EXO_FAULT_EVENT_OFF_DETAIL], detail);
+        exo_put_u32(&p[EXO_FAULT_EVENT_OFF_TICK], tick);
+        if (!send_frame(EXO_FRAME_FAULT_EVENT, EXO_FAULT_EVENT_LEN)) {
+            return; /* ring full: retry next tick */
+        }
+        exo_app.faults.unsent &= (uint16_t)~bit;
+    }
+}
+
+static void enter_fault(uint16_t bit, uint16_t detail) {
+    exo_fault_raise(&exo_app.faults, bit, detail, exo_app.tick);
+    if (bit & EXO_FAULTS_SAFE_STATE) {
+        exo_app.running = 0;
+    }
+}
+
+static uint8_t expected_len(uint8_t type, uint8_t *known) {
+    *known = 1;
+    switch (type) {
+    case EXO_FRAME_START: return EXO_START_LEN;
+    case EXO_FRAME_STOP: return EXO_STOP_LEN;
+    case EXO_FRAME_SELECT_PERIOD: return EXO_SELECT_PERIOD_LEN;
+    case EXO_FRAME_AUTO_ROTATION: return EXO_AUTO_ROTATION_LEN;
+    case EXO_FRAME_PING: return EXO_PING_LEN;
+    case EXO_FRAME_GET_INFO: return EXO_GET_INFO_LEN;
+    case EXO_FRAME_HEARTBEAT: return EXO_HEARTBEAT_LEN;
+    case EXO_FRAME_SET_DECIMATION: return EXO_SET_DECIMATION_LEN;
+    default: *known = 0; return 0;
+    }
+}
+
+static void handle_command(const uint8_t *f, uint8_t n) {
+    if (n < EXO_PROTO_HEADER_LEN + EXO_PROTO_CRC_LEN) {
+        exo_app.count.bad_length++;
+        return;
+    }
+    uint8_t body = (uint8_t)(n - EXO_PROTO_CRC_LEN);
+    if (exo_crc32(f, body) != exo_get_u32(&f[body])) {
+        exo_app.count.bad_crc++;
+        return;
+    }
+    if (f[EXO_HDR_OFF_VERSION] != EXO_PROTO_VERSION) {
+        exo_app.count.bad_version++;
+        return;
+    }
+    uint8_t type = f[EXO_HDR_OFF_TYPE];
+    uint16_t seq = exo_get_u16(&f[EXO_HDR_OFF_SEQ]);
+    const uint8_t *p = &f[EXO_PROTO_HEADER_LEN];
+    uint8_t len = (uint8_t)(body - EXO_PROTO_HEADER_LEN);
+    uint8_t known;
+    uint8_t want = expected_len(type, &known);
+    if (!known) {
+        exo_app.count.bad_type++;
+        send_ack(type, seq, EXO_RESULT_UNKNOWN_COMMAND);
+        return;
+    }
+    if (len != want) {
+        exo_app.count.bad_length++;
+        return;
+    }
+    exo_app.hb_ticks = 0; /* any valid frame counts as a heartbeat */
+    uint8_t result = EXO_RESULT_OK;
+    switch (type) {
+    case EXO_FRAME_START:
+        if (exo_app.faults.latched & EXO_FAULTS_SAFE_STATE) {
+            result = EXO_RESULT_REFUSED_IN_FAULT;
+        } else {
+            exo_app.running = 1;
+        }
+        break;
+    case EXO_FRAME_STOP: {
+        exo_app.running = 0;
+        /* clear what no longer holds: the sensors are back in range, the host is talking,
+         * the reset and the overrun are history; a bad table stays bad. */
+        uint16_t clear = (uint16_t)(EXO_FAULT_HEARTBEAT_LOST | EXO_FAULT_WATCHDOG_RESET |
+                                    EXO_FAULT_OVERRUN | EXO_FAULT_RX_OVERFLOW);
+        if (exo_app.sensors_ok) {
+            clear |= EXO_FAULT_SENSOR_RANGE;
+        }
+        exo_faults_clear(&exo_app.faults, clear);
+        break;
+    }
+    case EXO_FRAME_SELECT_PERIOD:
+        if (!exo_rotation_select(&exo_app.rot, p[EXO_SELECT_PERIOD_OFF_PERIOD])) {
+            result = EXO_RESULT_BAD_ARGUMENT;
+        }
+        break;
+    case EXO_FRAME_AUTO_ROTATION:
+        if (p[EXO_AUTO_ROTATION_OFF_ENABLE] > 1u) {
+            result = EXO_RESULT_BAD_ARGUMENT;
+        } else {
+            exo_rotation_set_auto(&exo_app.rot, p[EXO_AUTO_ROTATION_OFF_ENABLE]);
+        }
+        break;
+    case EXO_FRAME_PING: {
+        uint8_t *q = payload();
+        exo_put_u32(&q[EXO_PONG_OFF_TOKEN], exo_get_u32(&p[EXO_PING_OFF_TOKEN]));
+        (void)send_frame(EXO_FRAME_PONG, EXO_PONG_LEN);
+        return;
+    }
+    case EXO_FRAME_GET_INFO:
+        send_info();
+        return;
+    case EXO_FRAME_HEARTBEAT:
+        break;
+    case EXO_FRAME_SET_DECIMATION:
+        if (p[EXO_SET_DECIMATION_OFF_DECIMATION] == 0) {
+            result = EXO_RESULT_BAD_ARGUMENT;
+        } else {
+            exo_app.decimation = p[EXO_SET_DECIMATION_OFF_DECIMATION];
+            exo_app.decim_count = 0;
+        }
+        break;
+    default:
+        break;
+    }
+    send_ack(type, seq, result);
+}
+
+static void process_rx(void) {
+    uint8_t buf[16];
+    uint16_t n;
+    if (hal_uart_rx_overflow()) {
+        exo_fault_raise(&exo_app.faults, EXO_FAULT_RX_OVERFLOW, 0xFFFFu, exo_app.tick);
+    }
+    /* bounded: the RX ring holds at most one tick's worth of bytes */
+    while ((n = hal_uart_read(buf, sizeof buf)) > 0) {
+        for (uint16_t i = 0; i < n; i++) {
+            uint8_t b = buf[i];
+            if (b != 0) {
+                if (rx_len < RX_ENC_MAX) {
+                    rx_enc[rx_len++] = b;
+                } else {
+                    rx_overlong = 1;
+                }
+                continue;
+            }
+            if (rx_overlong) {
+                exo_app.count.overlong++;
+            } else if (rx_len > 0) {
+                int m = exo_cobs_decode(rx_enc, rx_len, rx_raw, sizeof rx_raw);
+                if (m < 0) {
+                    exo_app.count.bad_cobs++;
+                } else {
+                    handle_command(rx_raw, (uint8_t)m);
+                }
+            }
+            rx_len = 0;
+            rx_overlong = 0;
+        }
+    }
+}
+
+static uint32_t tables_crc(void) {
+    const uint8_t *t = (const uint8_t *)hal_tables();
+    uint32_t crc = 0xFFFFFFFFul;
+    for (uint16_t i = 0; i < EXO_TABLES_BYTES; i++) {
+        uint8_t b = hal_flash_u8(&t[i]);
+        crc = exo_crc32_update(crc, &b, 1);
+        if ((i & 0xFFu) == 0) {
+            hal_watchdog_kick(); /* large tables take longer than the watchdog period */
+        }
+    }
+    return crc ^ 0xFFFFFFFFul;
+}
+
+void exo_app_boot(uint8_t reset_cause) {
+    hal_outputs_off();
+    const exo_tables_t *T = hal_tables();
+    exo_app_t zero = {0};
+    exo_app = zero;
+    rx_len = 0;
+    rx_overlong = 0;
+    exo_app.reset_cause = reset_cause;
+    exo_app.decimation = EXO_TELEMETRY_DECIMATION;
+    exo_app.safe = 1;
+    exo_app.sensors_ok = 1;
+    exo_app.tick_us = hal_micros();
+    exo_faults_clear_all(&exo_app.faults);
+    exo_rotation_reset(&exo_app.rot, T);
+    exo_app.table_crc = tables_crc();
+    if (exo_app.table_crc != EXO_TABLES_CRC) {
+        enter_fault(EXO_FAULT_TABLE_CRC, 0xFFFFu);
+    }
+    if (reset_cause & HAL_RESET_WATCHDOG) {
+        enter_fault(EXO_FAULT_WATCHDOG_RESET, 0xFFFFu);
+    }
+    send_info();
+}
+
+void exo_app_tick(uint8_t ticks_elapsed) {
+    const exo_tables_t *T = hal_tables();
+    exo_app.tick += ticks_elapsed ? ticks_elapsed : 1u;
+    exo_app.tick_us = hal_micros();
+    hal_watchdog_kick();
+    if (ticks_elapsed > 1) {
+        enter_fault(EXO_FAULT_OVERRUN, (uint16_t)(ticks_elapsed - 1u));
+    }
+    process_rx();
+    if (exo_app.running && EXO_HEARTBEAT_TICKS > 0 && ++exo_app.hb_ticks > EXO_HEARTBEAT_TICKS) {
+        enter_fault(EXO_FAULT_HEARTBEAT_LOST, 0xFFFFu);
+    }
+    uint16_t first_bad;
+    uint8_t n_bad = exo_control_step(&exo_app.ctl, T, exo_app.rot.period, &first_bad);
+    exo_app.sensors_ok = (uint8_t)(n_bad == 0);
+    if (n_bad) {
+        enter_fault(EXO_FAULT_SENSOR_RANGE, first_bad);
+    }
+    if (exo_app.running) {
+        exo_app.safe = 0;
+        hal_enable_write(1);
+        for (uint8_t r = 0; r < EXO_NU; r++) {
+            uint8_t rev;
+            uint16_t d = exo_force_to_duty(exo_app.ctl.u[r], T, &rev);
+            hal_pwm_write(r, d, rev);
+        }
+        exo_rotation_tick(&exo_app.rot, T);
+    } else {
+        exo_app.safe = 1;
+        hal_outputs_off();
+        for (uint8_t r = 0; r < EXO_NU; r++) {
+            exo_app.ctl.u[r] = 0;
+        }
+    }
+    send_fault_events();
+    if (++exo_app.decim_count >= exo_app.decimation) {
+        exo_app.decim_count = 0;
+        send_telemetry();
+    }
+}

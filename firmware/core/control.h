@@ -1,0 +1,52 @@
+/* The control law of one tick: alpha-beta estimator per sensor, u = -K^j x_hat on the active
+ * ESAs, per-channel saturation, force -> duty through the force-voltage map.
+ * Units are those of the generated exo_design.h (header comment). Portable C. */
+#ifndef EXO_CORE_CONTROL_H_
+#define EXO_CORE_CONTROL_H_
+
+#include <stdint.h>
+
+#include "hal.h"
+
+typedef struct {
+    int16_t x[EXO_NX]; /* x_hat: EXO_NMASS positions, then EXO_NMASS velocities */
+    int16_t u[EXO_NU]; /* force per ESA after saturation (0 for inactive ESAs) */
+    uint8_t primed;    /* 0 until the first measurement seeded the positions */
+} exo_control_t;
+
+typedef struct {
+    int16_t tsv, a, b;      /* mantissas */
+    uint8_t q_tsv, q_a, q_b; /* shifts */
+    int16_t pos_limit, vel_limit;
+} exo_estimator_t;
+
+void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T);
+
+/* One sensor's alpha-beta update; y in position LSB. valid = 0 predicts only. */
+void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int16_t y,
+                          uint8_t valid);
+
+/* ADC count -> position LSB relative to the calibrated zero. */
+int16_t exo_count_to_y(uint16_t count, int16_t zero);
+
+/* Round-to-nearest arithmetic right shift (gcc and avr-gcc shift signed values
+ * arithmetically; the build is gcc-only, see docs/firmware.md). */
+static inline int32_t exo_rshift_round(int32_t v, uint8_t q) {
+    return q ? (v + ((int32_t)1 << (q - 1u))) >> q : v;
+}
+
+static inline int16_t exo_clamp16(int32_t v, int16_t lim) {
+    return v > lim ? lim : (v < -lim ? (int16_t)-lim : (int16_t)v);
+}
+
+/* Run the estimator and the gain product for period `period`, reading each sensor through
+ * hal_adc_wait as soon as it is converted.  Returns the number of sensors outside the ADC
+ * window; *first_bad is the first of them (0xFFFF if none).  Out-of-window sensors are
+ * predicted, not corrected. */
+uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
+                         uint16_t *first_bad);
+
+/* Force (LSB) -> PWM duty 0..EXO_PWM_TOP and direction (1 = reverse, negative force). */
+uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse);
+
+#endif /* EXO_CORE_CONTROL_H_ */

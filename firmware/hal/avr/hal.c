@@ -1,0 +1,330 @@
+/* AVR back end of the HAL for the ATmega2560 at 16 MHz (Arduino Mega 2560).
+ *
+ * Timer1 CTC: the control tick; its ISR latches the clock and starts the sensor sequence.
+ * ADC: one conversion per sensor, chained by the ADC ISR, at 500 kHz (prescaler 32, 26 us a
+ *   conversion, 16 sensors in ~420 us), so the estimator and the gain product of sensor i run
+ *   while sensors i+1.. convert.
+ * Timers 3/4/5: fast PWM, TOP in ICRn (EXO_PWM_TOP), prescaler 1; a channel at duty 0 has its
+ *   compare output disconnected, so the pin is held low (no 1-clock spike per period).
+ * USART0: U2X, interrupt-driven rings (single writer, single reader, power-of-two sizes).
+ * Watchdog: 60 ms, kicked once per tick.  Reset cause: MCUSR, read and cleared in .init3. */
+#include "hal.h"
+
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/pgmspace.h>
+#include <avr/wdt.h>
+#include <util/atomic.h>
+
+#include "hal_avr.h"
+
+#define TX_SIZE 256u
+#define RX_SIZE 128u
+#define ADC_PRESCALER_BITS (_BV(ADPS2) | _BV(ADPS0)) /* /32 */
+
+#if (EXO_TIMER1_OCR) > 65535u
+#error "control rate too low for Timer1 at /8"
+#endif
+
+static uint8_t reset_cause_saved __attribute__((section(".noinit")));
+
+/* Runs before .data/.bss are initialised, with the stack pointer set: keep the reset cause
+ * (MCUSR must be cleared or the watchdog keeps resetting), stop a running watchdog, and
+ * paint the free RAM so that the stack's high-water mark can be measured. */
+void exo_init3(void) __attribute__((naked, used, section(".init3")));
+void exo_init3(void) {
+    reset_cause_saved = MCUSR;
+    MCUSR = 0;
+    wdt_disable();
+    uint8_t *p = &_end;
+    uint8_t *top = (uint8_t *)SP - 8u;
+    while (p < top) {
+        *p++ = HAL_AVR_STACK_PAINT;
+    }
+}
+
+volatile uint8_t hal_avr_ticks_pending;
+static volatile uint32_t micros_at_tick;
+
+static const uint8_t adc_channel[EXO_NMASS] = EXO_ADC_CHANNELS;
+static volatile uint16_t adc_value[EXO_NMASS];
+static volatile uint8_t adc_done;
+
+static uint8_t tx_buf[TX_SIZE];
+static volatile uint8_t tx_head, tx_tail; /* uint8 indices wrap at 256 = TX_SIZE */
+static uint8_t rx_buf[RX_SIZE];
+static volatile uint8_t rx_head, rx_tail;
+static volatile uint8_t rx_overflow;
+
+static volatile uint16_t *ocr[EXO_NU];
+static volatile uint8_t *tccra[EXO_NU];
+static uint8_t com_bit[EXO_NU];
+static volatile uint8_t *dir_port[EXO_NU];
+static uint8_t dir_mask[EXO_NU];
+
+static volatile uint8_t *port_of(char port) {
+    switch (port) {
+    case 'A': return &PORTA;
+    case 'B': return &PORTB;
+    case 'C': return &PORTC;
+    case 'D': return &PORTD;
+    case 'E': return &PORTE;
+    case 'F': return &PORTF;
+    case 'G': return &PORTG;
+    case 'H': return &PORTH;
+    case 'J': return &PORTJ;
+    case 'K': return &PORTK;
+    default: return &PORTL;
+    }
+}
+
+/* DDRx sits one address below PORTx on every port of the ATmega2560. */
+static void make_output(volatile uint8_t *port, uint8_t mask) {
+    *port &= (uint8_t)~mask;
+    *(port - 1) |= mask;
+}
+
+static void pwm_channel_init(uint8_t i, uint8_t timer, char ch) {
+    static volatile uint16_t *const ocr_of[3][3] = {
+        {&OCR3A, &OCR3B, &OCR3C}, {&OCR4A, &OCR4B, &OCR4C}, {&OCR5A, &OCR5B, &OCR5C}};
+    static volatile uint8_t *const tccra_of[3] = {&TCCR3A, &TCCR4A, &TCCR5A};
+    uint8_t t = (uint8_t)(timer - 3u);
+    uint8_t c = (uint8_t)(ch - 'A');
+    ocr[i] = ocr_of[t][c];
+    tccra[i] = tccra_of[t];
+    com_bit[i] = (uint8_t)_BV(7 - 2 * c); /* COMnA1, COMnB1, COMnC1 */
+    *ocr[i] = 0;
+}
+
+static void timers_pwm_init(void) {
+    /* mode 14: fast PWM, TOP = ICRn; outputs connected per channel in hal_pwm_write */
+#if EXO_PWM_TIMER_SET & 0x08u
+    TCCR3A = _BV(WGM31);
+    ICR3 = EXO_PWM_TOP;
+    TCCR3B = _BV(WGM33) | _BV(WGM32) | _BV(CS30);
+#endif
+#if EXO_PWM_TIMER_SET & 0x10u
+    TCCR4A = _BV(WGM41);
+    ICR4 = EXO_PWM_TOP;
+    TCCR4B = _BV(WGM43) | _BV(WGM42) | _BV(CS40);
+#endif
+#if EXO_PWM_TIMER_SET & 0x20u
+    TCCR5A = _BV(WGM51);
+    ICR5 = EXO_PWM_TOP;
+    TCCR5B = _BV(WGM53) | _BV(WGM52) | _BV(CS50);
+#endif
+    static const uint8_t timers[EXO_NU] = EXO_PWM_TIMERS;
+    static const char chans[EXO_NU] = EXO_PWM_CHANNELS;
+    static const char ports[EXO_NU] = EXO_PWM_PORTS;
+    static const uint8_t bits[EXO_NU] = EXO_PWM_BITS;
+    static const char dports[EXO_NU] = EXO_DIR_PORTS;
+    static const uint8_t dbits[EXO_NU] = EXO_DIR_BITS;
+    for (uint8_t i = 0; i < EXO_NU; i++) {
+        pwm_channel_init(i, timers[i], chans[i]);
+        make_output(port_of(ports[i]), (uint8_t)_BV(bits[i]));
+        dir_port[i] = port_of(dports[i]);
+        dir_mask[i] = (uint8_t)_BV(dbits[i]);
+        make_output(dir_port[i], dir_mask[i]);
+    }
+#if defined(EXO_HAS_ENABLE)
+    make_output(port_of(EXO_ENABLE_PORT), (uint8_t)_BV(EXO_ENABLE_BIT));
+#endif
+}
+
+static void adc_init(void) {
+    ADMUX = _BV(REFS0); /* AVcc reference */
+    ADCSRA = _BV(ADEN) | _BV(ADIE) | ADC_PRESCALER_BITS;
+    for (uint8_t i = 0; i < EXO_NMASS; i++) {
+        uint8_t c = adc_channel[i];
+        if (c < 8u) {
+            DIDR0 |= (uint8_t)_BV(c);
+        } else {
+            DIDR2 |= (uint8_t)_BV(c - 8u);
+        }
+    }
+}
+
+static inline void adc_select_and_start(uint8_t c) {
+    ADMUX = (uint8_t)(_BV(REFS0) | (c & 7u));
+    if (c & 8u) {
+        ADCSRB |= _BV(MUX5);
+    } else {
+        ADCSRB &= (uint8_t)~_BV(MUX5);
+    }
+    ADCSRA |= _BV(ADSC);
+}
+
+void hal_init(void) {
+    cli();
+    /* No external interrupt is used; edge sense keeps simavr from polling levels (~4x
+     * slower PIL) and is harmless on the board. */
+    EIMSK = 0;
+    EICRA = 0xAAu;
+    EICRB = 0xAAu;
+    timers_pwm_init();
+    hal_outputs_off();
+    adc_init();
+    UBRR0 = EXO_UBRR;
+    UCSR0A = _BV(U2X0);
+    UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);
+    UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+    TCCR1A = 0;
+    TCCR1B = _BV(WGM12) | _BV(CS11); /* CTC, /8 */
+    OCR1A = EXO_TIMER1_OCR;
+    TCNT1 = 0;
+    TIMSK1 = _BV(OCIE1A);
+    wdt_enable(WDTO_60MS);
+    sei();
+}
+
+uint8_t hal_reset_cause(void) { return (uint8_t)(reset_cause_saved & 0x0Fu); }
+
+ISR(TIMER1_COMPA_vect) {
+    micros_at_tick += EXO_TICK_US;
+    hal_avr_ticks_pending++;
+    adc_done = 0;
+    adc_select_and_start(adc_channel[0]);
+}
+
+ISR(ADC_vect) {
+    uint8_t i = adc_done;
+    adc_value[i] = ADC;
+    adc_done = ++i;
+    if (i < EXO_NMASS) {
+        adc_select_and_start(adc_channel[i]);
+    }
+}
+
+uint32_t hal_micros(void) {
+    uint32_t t;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { t = micros_at_tick; }
+    return t;
+}
+
+uint16_t hal_adc_wait(uint8_t sensor) {
+    while (adc_done <= sensor) {
+    }
+    uint16_t v;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { v = adc_value[sensor]; }
+    return v;
+}
+
+void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
+    if (channel >= EXO_NU) {
+        return;
+    }
+    if (reverse) {
+        *dir_port[channel] |= dir_mask[channel];
+    } else {
+        *dir_port[channel] &= (uint8_t)~dir_mask[channel];
+    }
+    if (duty == 0) {
+        *tccra[channel] &= (uint8_t)~com_bit[channel];
+        *ocr[channel] = 0;
+    } else {
+        *ocr[channel] = duty > EXO_PWM_TOP ? (uint16_t)EXO_PWM_TOP : duty;
+        *tccra[channel] |= com_bit[channel];
+    }
+}
+
+void hal_enable_write(uint8_t on) {
+#if defined(EXO_HAS_ENABLE)
+    volatile uint8_t *p = port_of(EXO_ENABLE_PORT);
+    if (on) {
+        *p |= (uint8_t)_BV(EXO_ENABLE_BIT);
+    } else {
+        *p &= (uint8_t)~_BV(EXO_ENABLE_BIT);
+    }
+#else
+    (void)on;
+#endif
+}
+
+void hal_outputs_off(void) {
+    hal_enable_write(0);
+    for (uint8_t i = 0; i < EXO_NU; i++) {
+        hal_pwm_write(i, 0, 0);
+    }
+}
+
+uint16_t hal_uart_write(const uint8_t *buf, uint16_t n) {
+    uint8_t used = (uint8_t)(tx_head - tx_tail);
+    if (n > (uint16_t)(TX_SIZE - 1u - used)) {
+        return 0;
+    }
+    uint8_t h = tx_head;
+    for (uint16_t i = 0; i < n; i++) {
+        tx_buf[h++] = buf[i];
+    }
+    tx_head = h; /* single 8-bit store: the ISR sees all of the frame or none */
+    UCSR0B |= _BV(UDRIE0);
+    return n;
+}
+
+ISR(USART0_UDRE_vect) {
+    uint8_t t = tx_tail;
+    if (t == tx_head) {
+        UCSR0B &= (uint8_t)~_BV(UDRIE0);
+        return;
+    }
+    UDR0 = tx_buf[t];
+    tx_tail = (uint8_t)(t + 1u);
+}
+
+ISR(USART0_RX_vect) {
+    uint8_t b = UDR0;
+    uint8_t next = (uint8_t)((rx_head + 1u) & (RX_SIZE - 1u));
+    if (next == rx_tail) {
+        rx_overflow = 1; /* drop, as AP's UARTDriver does */
+        return;
+    }
+    rx_buf[rx_head] = b;
+    rx_head = next;
+}
+
+uint16_t hal_uart_read(uint8_t *buf, uint16_t max) {
+    uint16_t n = 0;
+    uint8_t t = rx_tail;
+    while (n < max && t != rx_head) {
+        buf[n++] = rx_buf[t];
+        t = (uint8_t)((t + 1u) & (RX_SIZE - 1u));
+    }
+    rx_tail = t;
+    return n;
+}
+
+uint8_t hal_uart_rx_overflow(void) {
+    uint8_t o = rx_overflow;
+    rx_overflow = 0;
+    return o;
+}
+
+void hal_watchdog_kick(void) { wdt_reset(); }
+
+const exo_tables_t *hal_tables(void) { return &exo_tables; }
+uint8_t hal_flash_u8(const uint8_t *p) { return pgm_read_byte(p); }
+int16_t hal_flash_i16(const int16_t *p) { return (int16_t)pgm_read_word(p); }
+uint16_t hal_flash_u16(const uint16_t *p) { return pgm_read_word(p); }
+uint32_t hal_flash_u32(const uint32_t *p) { return pgm_read_dword(p); }
+int32_t hal_flash_i32(const int32_t *p) { return (int32_t)pgm_read_dword(p); }
+float hal_flash_f32(const float *p) { return pgm_read_float(p); }
+
+/* Stack high-water mark: the painted bytes between the end of .bss and the lowest stack
+ * address reached are still HAL_AVR_STACK_PAINT.  Scanned a few bytes per call, in the
+ * main loop's idle time, so that no tick pays for a whole scan. */
+uint16_t hal_avr_stack_free;
+static uint8_t *scan_ptr;
+
+void hal_avr_stack_scan_step(void) {
+    if (scan_ptr == 0) {
+        scan_ptr = &_end;
+    }
+    for (uint8_t k = 0; k < 16u; k++) {
+        if (*scan_ptr != HAL_AVR_STACK_PAINT || scan_ptr >= (uint8_t *)RAMEND) {
+            hal_avr_stack_free = (uint16_t)(scan_ptr - &_end);
+            scan_ptr = &_end;
+            return;
+        }
+        scan_ptr++;
+    }
+}

@@ -1,0 +1,44 @@
+/* AVR entry point: boot, then one exo_app_tick per Timer1 tick; idle time scans the stack. */
+#include <avr/io.h>
+#include <util/atomic.h>
+
+#include "app.h"
+#include "hal.h"
+#include "hal_avr.h"
+
+#if defined(EXO_PIL)
+/* PIL builds only: tells simavr the part and clock when it loads the ELF. */
+#include <simavr/avr/avr_mcu_section.h>
+AVR_MCU(F_CPU, "atmega2560");
+AVR_MCU_VOLTAGES(5000, 5000, 5000);
+#endif
+
+/* Cycles from the tick to the end of its work (Timer1 counts at F_CPU / 8), for PIL and the
+ * bench: the last step and the largest since boot. */
+volatile uint16_t exo_step_cycles_last;
+volatile uint16_t exo_step_cycles_max;
+
+int main(void) {
+    hal_init();
+    exo_app_boot(hal_reset_cause());
+    /* ticks that fell during the boot's table check are not overruns */
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { hal_avr_ticks_pending = 0; }
+    for (;;) {
+        uint8_t n;
+        while ((n = hal_avr_ticks_pending) == 0) {
+            hal_avr_stack_scan_step();
+        }
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+            n = hal_avr_ticks_pending;
+            hal_avr_ticks_pending = 0;
+        }
+        exo_app_tick(n);
+        uint16_t c;
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { c = TCNT1; }
+        c = (uint16_t)(c * 8u);
+        exo_step_cycles_last = c;
+        if (c > exo_step_cycles_max) {
+            exo_step_cycles_max = c;
+        }
+    }
+}

@@ -1,0 +1,58 @@
+/* The firmware's hardware abstraction: everything the portable core (firmware/core/) may ask
+ * of the board.  Two back ends implement it with the same file names: hal/avr/ (ATmega2560
+ * registers and ISRs) and hal/sil/ (plain state driven in lockstep by a harness, no clock).
+ * Exactly one is compiled, chosen by hal_config.h. */
+#ifndef HAL_H_
+#define HAL_H_
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "hal_config.h"
+#include "exo_design.h"
+
+/* Reset causes, as in the info frame: bit0 power-on, bit1 external, bit2 brown-out,
+ * bit3 watchdog (the ATmega2560's MCUSR layout). */
+#define HAL_RESET_POWER_ON 0x01u
+#define HAL_RESET_EXTERNAL 0x02u
+#define HAL_RESET_BROWN_OUT 0x04u
+#define HAL_RESET_WATCHDOG 0x08u
+
+void hal_init(void);
+uint8_t hal_reset_cause(void);
+
+/* Clock: microseconds since boot (wraps), latched at each control tick by the back end. */
+uint32_t hal_micros(void);
+
+/* Position sensors.  The back end starts converting every sensor at the control tick (so the
+ * sampling instant does not move with the main loop); hal_adc_wait(i) returns sensor i's
+ * 10-bit count of this tick, waiting only if it is still converting.  This is how the
+ * estimator and the gain product overlap the conversions. */
+uint16_t hal_adc_wait(uint8_t sensor);
+
+/* H-bridges: duty 0..EXO_PWM_TOP, reverse = direction pin level, and the common enable. */
+void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse);
+void hal_enable_write(uint8_t on);
+/* The safe state: every duty 0, every direction low, enable low. */
+void hal_outputs_off(void);
+
+/* UART to the host.  hal_uart_write queues all n bytes or none (returns 0 when the TX ring
+ * lacks room, so a frame is never torn); hal_uart_read takes what has arrived. */
+uint16_t hal_uart_write(const uint8_t *buf, uint16_t n);
+uint16_t hal_uart_read(uint8_t *buf, uint16_t max);
+/* Non-zero once if received bytes were dropped because the RX ring was full. */
+uint8_t hal_uart_rx_overflow(void);
+
+void hal_watchdog_kick(void);
+
+/* Flash tables: the generated exo_tables, read only through these accessors (PROGMEM on AVR,
+ * a RAM copy in SIL so that the harness can corrupt it). */
+const exo_tables_t *hal_tables(void);
+uint8_t hal_flash_u8(const uint8_t *p);
+int16_t hal_flash_i16(const int16_t *p);
+uint16_t hal_flash_u16(const uint16_t *p);
+uint32_t hal_flash_u32(const uint32_t *p);
+int32_t hal_flash_i32(const int32_t *p);
+float hal_flash_f32(const float *p);
+
+#endif /* HAL_H_ */

@@ -1,0 +1,249 @@
+"""One ``exo sil`` run: build, lockstep, compare, check, write — the harness's top level.
+
+Kept apart from the command line so that tests, the benchmark and the end-to-end test call
+exactly what ``exo sil`` does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from designer.sampled import SampledTrace
+from hil.build import SilBuild, build_sil
+from hil.compare import (
+    Deviation,
+    deviation,
+    deviation_bound,
+    error_budget,
+    linear_amplitude,
+    reference,
+)
+from hil.design_file import SilDesign, load_design
+from hil.errors import DesignFileError
+from hil.faults import Fault
+from hil.lockstep import Lockstep, Scenario, SilTrace
+from hil.sil_lib import SilFirmware
+
+__all__ = ["SilOptions", "SilResult", "p_norm", "resolve_amplitude", "run_sil", "simulate"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SilOptions:
+    """What ``exo sil`` was asked for (see hil/commands.py for the flags)."""
+
+    duration_s: float | None = None
+    seed: int = 0
+    noise_std_m: float = 0.0
+    amplitude: str = "config"
+    faults: tuple[Fault, ...] = ()
+    disturbance: str = "exact"
+    plots: bool = True
+
+
+@dataclass
+class SilResult:
+    """Everything a run produced; ``report`` is what ``sil_report.json`` holds."""
+
+    design: SilDesign
+    trace: SilTrace
+    ref: SampledTrace | None
+    dev: Deviation | None
+    p_norm: Array
+    report: dict[str, Any]
+    files: list[Path] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.report["checks_passed"])
+
+
+def resolve_amplitude(design: SilDesign, text: str, n_ticks: int) -> float:
+    """``config`` (the design's), ``linear`` (largest keeping the loop linear, halved) or N."""
+    if text == "config":
+        return design.disturbance_amplitude
+    if text == "linear":
+        return linear_amplitude(design, n_ticks)
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise DesignFileError(
+            f"--amplitude {text!r}: give `config`, `linear` or a non-negative number of newtons"
+        )
+    return value
+
+
+def p_norm(design: SilDesign, trace: SilTrace) -> Array:
+    """||p(t_k)||_2 with p = C x + D F, F the force the ESAs applied."""
+    return np.linalg.norm(trace.x @ design.C.T + trace.force @ design.D.T, axis=1)
+
+
+def simulate(
+    design: SilDesign, firmware: SilFirmware, scenario: Scenario
+) -> tuple[SilTrace, float]:
+    """Run a scenario; return the trace and the wall time of the loop (s)."""
+    runner = Lockstep(design, firmware, scenario)
+    t0 = time.perf_counter()
+    trace = runner.run()
+    return trace, time.perf_counter() - t0
+
+
+def _first(mask: NDArray[np.bool_]) -> int | None:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def run_sil(
+    design_path: Path,
+    out_dir: Path | None,
+    options: SilOptions,
+    build: SilBuild | None = None,
+) -> SilResult:
+    """Build (unless ``build`` is given), run, compare with the designer, check, write."""
+    design = load_design(design_path)
+    duration = options.duration_s if options.duration_s is not None else design.t_end_s
+    if not duration > 0:
+        raise DesignFileError(f"--duration must be positive, got {duration}")
+    n_ticks = round(duration * design.control_rate_hz)
+    amplitude = resolve_amplitude(design, options.amplitude, n_ticks)
+    design = dataclasses.replace(design, disturbance_amplitude=amplitude)
+    with tempfile.TemporaryDirectory(prefix="exo-sil-build-") as tmp:
+        build = build or build_sil(design_path, Path(tmp))
+        fw = SilFirmware(build.library, design.n_x, design.n_u)
+        try:
+            scenario = Scenario(
+                duration_s=duration,
+                seed=options.seed,
+                noise_std_m=options.noise_std_m,
+                faults=options.faults,
+                disturbance=options.disturbance,  # type: ignore[arg-type]
+            )
+            trace, wall = simulate(design, fw, scenario)
+        finally:
+            fw.close()
+    pn = p_norm(design, trace)
+    report = _check(design, build, trace, pn, options, duration, amplitude, wall)
+    result = SilResult(
+        design=design,
+        trace=trace,
+        ref=report.pop("_ref"),
+        dev=report.pop("_dev"),
+        p_norm=pn,
+        report=report,
+    )
+    if out_dir is not None:
+        result.files = _write(result, out_dir, options)
+    return result
+
+
+def _check(
+    design: SilDesign,
+    build: SilBuild,
+    trace: SilTrace,
+    pn: Array,
+    options: SilOptions,
+    duration: float,
+    amplitude: float,
+    wall: float,
+) -> dict[str, Any]:
+    n = trace.t.shape[0]
+    fault_ticks = [f.tick for f in options.faults]
+    # the reference knows neither faults nor a second period: compare before either
+    horizon = min([n, *fault_ticks])
+    if len(design.schedule_order) > 1:
+        horizon = min(horizon, round(design.schedule_dwell_s[0] * design.control_rate_hz))
+    report: dict[str, Any] = {
+        "design": str(design.source),
+        "design_hash": design.design_hash,
+        "duration_s": duration,
+        "ticks": n,
+        "seed": options.seed,
+        "noise_std_m": options.noise_std_m,
+        "disturbance_amplitude_N": amplitude,
+        "disturbance_mode": options.disturbance,
+        "wall_s": wall,
+        "speed_x_realtime": duration / wall if wall > 0 else float("inf"),
+        "uart_bytes": trace.uart_bytes,
+        "uart_errors": trace.uart_errors,
+        "frames": {
+            name: len(trace.frames_named(name))
+            for name in ("info", "telemetry", "ack", "fault_event", "pong")
+        },
+        "first_safe_tick": _first(trace.enable == 0),
+        "fault_word_max": int(np.max(trace.fault)) if n else 0,
+        "faults_injected": [dataclasses.asdict(f) for f in options.faults],
+    }
+    ref = dev = None
+    checks: dict[str, Any] = {}
+    if horizon > 1:
+        ref = reference(design, horizon, amplitude)
+        budget = error_budget(design, build.fmt, ref)
+        bound = deviation_bound(design, budget, horizon)
+        sub = dataclasses.replace(
+            trace, x=trace.x[:horizon], force=trace.force[:horizon], u=trace.u[:horizon]
+        )
+        dev = deviation(sub, ref, bound)
+        report["comparison"] = {
+            "ticks_compared": horizon,
+            **dataclasses.asdict(dev),
+            "error_budget": budget.parts,
+        }
+        if dev.saturated:
+            checks["deviation_within_bound"] = {
+                "applies": False,
+                "why": "an ESA saturated: the loops are not linear and the l1 bound does not "
+                "hold; use --amplitude linear for a comparison",
+            }
+        else:
+            checks["deviation_within_bound"] = {"applies": True, "ok": dev.ratio <= 1.0}
+    mu = max(design.mus)
+    p_bound = mu * design.rho
+    report["p_norm_max"] = float(pn.max()) if n else 0.0
+    report["p_bound_mu_rho"] = p_bound
+    if mu > 0 and fault_ticks == []:
+        checks["p_within_mu_rho"] = {"applies": True, "ok": bool(pn.max() <= p_bound)}
+    else:
+        checks["p_within_mu_rho"] = {
+            "applies": False,
+            "why": "the design certifies no mu" if mu <= 0 else "faults were injected",
+        }
+    report["checks"] = checks
+    report["checks_passed"] = all(c["ok"] for c in checks.values() if c["applies"])
+    report["_ref"], report["_dev"] = ref, dev
+    return report
+
+
+def _write(result: SilResult, out_dir: Path, options: SilOptions) -> list[Path]:
+    from hil.trace_io import atomic_outputs, trace_writers
+
+    extra: dict[str, Array] = {}
+    if result.ref is not None:
+        extra = {"ref_t": result.ref.t, "ref_x": result.ref.x, "ref_u": result.ref.u}
+    writers = trace_writers(result.trace, result.p_norm, extra)
+    writers["sil_report.json"] = lambda p: p.write_text(
+        json.dumps(result.report, indent=2, default=float)
+    )
+    if options.plots:
+        from hil.plots import plot_run
+
+        writers["sil_plot.png"] = lambda p: plot_run(
+            p,
+            result.trace,
+            result.ref,
+            result.p_norm,
+            result.report["p_bound_mu_rho"],
+            Path(result.design.source).name,
+        )
+    return atomic_outputs(out_dir, writers)
