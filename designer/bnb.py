@@ -53,6 +53,7 @@ on equal bounds) and the branching ESA is the free one the best dual charges mos
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import time
@@ -68,6 +69,7 @@ from designer.config import Config
 from designer.exceptions import ExoUserError, InfeasibleDesign
 from designer.lmi import MethodResult, SolveRecord, Synthesis, _scaled_problem, _unscale, solve_mu
 from designer.model import Model, is_stabilisable
+from designer.solvers import LmiProblem, SolverResult
 from designer.symmetry import SymmetryGroup, element_orbits, network_symmetry_group
 
 __all__ = [
@@ -127,7 +129,9 @@ class Evaluation:
     synthesis: Any = None
 
 
-Evaluator = Callable[[int, int], Evaluation]
+# evaluate(inputs, disturbed, bound): ``bound`` says the value serves as a node bound (then
+# the dual charges are worth their cost); leaves ask for the certified value only.
+Evaluator = Callable[[int, int, bool], Evaluation]
 
 
 @dataclass
@@ -175,8 +179,9 @@ class SelectionSearch:
     ----------
     n : int
         Number of ESAs.
-    evaluate : callable (inputs mask, disturbed mask) -> Evaluation
-        The SDP (or any function with the monotonicity of the module text).
+    evaluate : callable (inputs mask, disturbed mask, bound: bool) -> Evaluation
+        The SDP (or any function with the monotonicity of the module text); ``bound`` is
+        true for node bounds, whose dual charges are worth computing.
     stabilisable : callable (inputs mask) -> bool
         Monotone in the inputs.
     disturbance : {"actuator", "external"}
@@ -253,7 +258,7 @@ class SelectionSearch:
         """The memoised evaluation of (I, W)'s orbit, without an SDP."""
         return self.memo.get(self.group.canonical_pair(I, W))
 
-    def evaluate(self, I: int, W: int) -> Evaluation:
+    def evaluate(self, I: int, W: int, bound: bool = False) -> Evaluation:
         """g(I, W), memoised by orbit; an SDP only on a miss (counted in ``sdps``)."""
         key = self.group.canonical_pair(I, W)
         ev = self.memo.get(key)
@@ -262,7 +267,7 @@ class SelectionSearch:
             return ev
         if self.deadline is not None and self.clock() >= self.deadline:
             raise _Deadline
-        ev = self._evaluate(*key)
+        ev = self._evaluate(key[0], key[1], bound)
         self.sdps += 1
         self.memo[key] = ev
         self._add_images(ev)
@@ -354,12 +359,13 @@ class SelectionSearch:
                 inc = ev
         return inc
 
-    def row(self, k: int, cutoff: float = math.inf) -> RowOutcome:
+    def row(self, k: int, cutoff: float = math.inf, root_lower: float = 0.0) -> RowOutcome:
         """Best selection with exactly k ESAs on and mu below ``cutoff``, proven.
 
         Returns ``best`` None when no selection of this size reaches below ``cutoff`` (then
-        ``lower`` >= cutoff is proven).  On the deadline, ``proven`` is false and ``lower``
-        is the smallest bound of the nodes left open.
+        ``lower`` >= cutoff is proven).  ``root_lower`` is a bound the caller has proven for
+        the whole row (e.g. the next row's optimum under ``external``).  On the deadline,
+        ``proven`` is false and ``lower`` is the smallest bound of the nodes left open.
         """
         n0, s0 = self.nodes, self.sdps
         L0, U0 = self.required, self.allowed
@@ -388,9 +394,9 @@ class SelectionSearch:
             heapq.heapify(heap)
             return item
 
-        push(0.0, L0, U0, False)
+        push(root_lower, L0, U0, False)
         proven = True
-        uncertain: list[int] = []
+        seen_leaves: list[Evaluation] = []
         while heap:
             thr = min(cutoff, inc.mu if inc is not None else math.inf)
             if heap[0][0] >= thr:
@@ -415,14 +421,12 @@ class SelectionSearch:
                     if ev.mu < cutoff and self._better(ev, inc):
                         inc = ev
                         self.log.append(f"row {k}: incumbent {_esas(S)} mu = {ev.mu:.6g}")
-                    elif not ev.certified and ev.lower < thr:
-                        # an SDP that could not be certified proves nothing about S
-                        uncertain.append(S)
+                    seen_leaves.append(ev)
                     continue
                 wmin = L if self.disturbance == "actuator" else self.full
                 leaves = math.comb(nU - nL, k - nL)
                 if not bounded and wmin and leaves >= self.interior_min_leaves:
-                    self.evaluate(U, wmin)
+                    self.evaluate(U, wmin, True)
                     cheap, _ = self.node_lower(L, U, k)
                     push(max(lb, cheap), L, U, True)
                     continue
@@ -431,6 +435,11 @@ class SelectionSearch:
                 push(lb, L, U, bounded)
                 proven = False
                 break
+        # a leaf is settled when it is the incumbent or its lower bound reaches the final
+        # threshold (to the tolerance); an SDP that was not solved to optimality is not
+        thr = min(cutoff, inc.mu if inc is not None else math.inf)
+        uncertain = [ev.inputs for ev in seen_leaves
+                     if ev is not inc and ev.lower < thr * (1.0 - 2.0 * REL_TOL)]
         if uncertain:
             self.log.append(
                 f"row {k}: SDPs of {[_esas(S) for S in uncertain]} were not certified; the row "
@@ -529,74 +538,128 @@ class SelectionSearch:
         return best, rows, min(lower, best_obj)
 
     def front(self) -> list[RowOutcome]:
-        """Every row k = 1..N, shared memo; stops at the deadline (later rows unproven)."""
-        rows = []
+        """Every row k, shared memo; stops at the deadline (rows not reached are left out).
+
+        ``external``: mu is monotone, so the optimum of row k + 1 bounds row k from below
+        (every k-set lies in a (k+1)-set); the rows are swept from N down and each starts
+        from that bound.  ``actuator``: no such order exists; rows go from 1 up.
+        """
+        rows: list[RowOutcome] = []
         lo = max(1, self.required.bit_count())
-        for k in range(lo, self.allowed.bit_count() + 1):
-            r = self.row(k)
+        ks = list(range(lo, self.allowed.bit_count() + 1))
+        if self.disturbance == "external":
+            ks.reverse()
+        below = 0.0
+        for k in ks:
+            r = self.row(k, root_lower=below if self.disturbance == "external" else 0.0)
             rows.append(r)
             if not r.proven:
                 break
-        return rows
+            if r.best is not None:
+                below = max(below, r.best.lower)
+        return sorted(rows, key=lambda r: r.k)
 
 
 # ---------------------------------------------------------------------- the SDP oracle
+def _direct_dual_solve(prob: LmiProblem) -> tuple[SolverResult, Any, float, float]:
+    """Solve the conic form of :mod:`designer.solvers.cvxopt_conic` keeping CVXOPT's duals.
+
+    Returns the solver result, the decay block's multiplier (scaled coordinates, or None),
+    the dual objective as a bound on nu (inf when the dual is not usable) and the dual
+    infeasibility CVXOPT reports.
+    """
+    from cvxopt import matrix, solvers, spmatrix
+
+    from designer.solvers.cvxopt_conic import OPTIONS, TOLERANCE, conic_blocks
+
+    t0 = time.perf_counter()
+    F, F0, nP, nY = conic_blocks(prob)
+    Gs = []
+    for Fk in F:
+        nvar, m, _ = Fk.shape
+        flat = Fk.reshape(nvar, m * m)
+        col, row = np.nonzero(flat)
+        Gs.append(spmatrix((-flat[col, row]).tolist(), row.tolist(), col.tolist(), (m * m, nvar)))
+    c = np.zeros(nP + nY + 1)
+    c[-1] = -1.0
+    try:
+        sol = solvers.sdp(matrix(c), Gs=Gs, hs=[matrix(np.ascontiguousarray(h)) for h in F0],
+                          kktsolver="chol", options=OPTIONS)
+    except (ValueError, ArithmeticError):
+        wall = time.perf_counter() - t0
+        return SolverResult(None, None, math.nan, "error", -1, TOLERANCE, wall, "CVXOPT"), \
+            None, math.inf, math.inf
+    wall = time.perf_counter() - t0
+    status = sol["status"] if sol["status"] in ("optimal", "unknown") else "unknown"
+    if sol["x"] is None:
+        return SolverResult(None, None, math.nan, status, int(sol["iterations"]), TOLERANCE,
+                            wall, "CVXOPT"), None, math.inf, math.inf
+    x = np.array(sol["x"]).ravel()
+    n, s_in = prob.n_x, prob.n_s
+    a, b = np.tril_indices(n)
+    P = np.zeros((n, n))
+    P[a, b] = x[:nP]
+    P[b, a] = x[:nP]
+    Y = x[nP:nP + nY].reshape(s_in, n)
+    res = SolverResult(P, Y, float(x[-1]), status, int(sol["iterations"]), TOLERANCE, wall,
+                       "CVXOPT")
+    dual_obj = sol.get("dual objective")
+    nu_dual = -float(dual_obj) if dual_obj is not None else math.inf
+    dinf = sol.get("dual infeasibility")
+    Z = np.array(sol["zs"][0]) if sol.get("zs") else None
+    return res, Z, nu_dual, float(dinf) if dinf is not None else math.inf
+
+
+# A dual point is used for bounds only when CVXOPT reports it this nearly feasible (its
+# relative residual) and its objective agrees with the primal one to REL_TOL.  CVXOPT stops
+# at "unknown" on most of these SDPs with residuals 1e-7..1e-5 and gaps ~1e-9.
+DUAL_FEAS_TOL = 1e-5
+
+
 def _decay_dual_solve(
     model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
     u_max: float, p_min_eig: float,
 ) -> tuple[Synthesis, NDArray[np.float64] | None, float]:
-    """The SDP of designer.lmi without the input LMI, with the decay LMI's multiplier.
+    """The SDP of designer.lmi without the input LMI, keeping the decay LMI's multiplier.
 
-    Returns the certified synthesis (re-solved by :func:`solve_mu` when the input bound turns
-    out active), the dual charges z (normalised on W) and the solver's mu (a lower bound on the
-    optimum of this relaxation, hence of the problem with the input LMI).
+    Dropping the input LMI relaxes the problem, so its dual bound is a lower bound for the
+    problem with it.  Returns the certified synthesis (re-solved by :func:`solve_mu` when the
+    input bound turns out active or the solve failed), the dual charges z normalised on W
+    (None when the dual is not usable), and a valid lower bound on mu from the dual objective
+    (0 when none).
     """
-    from designer.solvers.cvxopt_cvxpy import TOLERANCE
-    from designer.solvers.cvxpy_model import build
-
     prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
-    problem, Pv, Yv, nuv = build(prob)
-    t0 = time.perf_counter()
-    status = "error"
-    try:
-        problem.solve(solver="CVXOPT", abstol=TOLERANCE, reltol=1e-6, feastol=TOLERANCE,
-                      kktsolver="robust")
-        status = str(problem.status)
-    except Exception as exc:  # cvxpy raises SolverError, cvxopt ArithmeticError/ValueError
-        status = f"error: {type(exc).__name__}"
-    wall = time.perf_counter() - t0
-    stats = problem.solver_stats
-    iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
-    if Pv.value is None or Yv.value is None or nuv.value is None or not status.startswith("opt"):
-        return solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig), None, 0.0
-    from designer.solvers.base import SolverResult
-
-    res = SolverResult(np.asarray(Pv.value), np.asarray(Yv.value), float(nuv.value), status,
-                       iters, TOLERANCE, wall, "CVXOPT")
-    P, Y, K = _unscale(model, g, res)
-    cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
-    nu = float(nuv.value)
-    mu_solver = 1.0 / math.sqrt(nu) if nu > 0 else math.inf
+    res, Z, nu_dual, dinf = _direct_dual_solve(prob)
+    usable = (
+        Z is not None and dinf <= DUAL_FEAS_TOL and 0 < nu_dual < math.inf and res.nu > 0
+        and abs(nu_dual - res.nu) <= REL_TOL * nu_dual
+    )
+    mu_lower = 1.0 / math.sqrt(nu_dual) if usable else 0.0
     z = None
-    Z1 = problem.constraints[0].dual_value
-    if Z1 is not None:
+    if usable:
         t = model.state_scaling()
         Bz = model.Bd_all / t[:, None]
-        zz = np.einsum("ji,jk,ki->i", Bz, np.asarray(Z1), Bz) / alpha
-        zz = np.clip(zz, 0.0, None)
-        s = float(zz[w].sum())
-        if s > 0:
-            z = zz / s
-    if cert.input_ratio > 1.0:
-        return solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig), z, \
-            mu_solver
-    rec = SolveRecord("bnb_node", "CVXOPT", status, iters, TOLERANCE, wall)
+        zz = np.clip(np.einsum("ji,jk,ki->i", Bz, Z, Bz) / alpha, 0.0, None)
+        tot = float(zz[w].sum())
+        if tot > 0:
+            z = zz / tot
+    if res.P is None:
+        syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig)
+        return syn, z, mu_lower
+    P, Y, K = _unscale(model, g, res)
+    cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
+    if not cert.certified or cert.input_ratio > 1.0:
+        syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig)
+        return syn, z, mu_lower
+    rec = SolveRecord("bnb_node_bound", "CVXOPT", res.status, res.iterations, res.tolerance,
+                      res.wall_s)
     syn = Synthesis(
         inputs=g, disturbed=w, alpha=float(alpha), P=P, Y=Y, K=K, mu=cert.mu, mu0=cert.mu0,
         mu1=cert.mu1, lmi_max_eig=cert.lmi_max_eig, certified=cert.certified, record=rec,
-        mu_solver=mu_solver, input_active=False, input_ratio=cert.input_ratio, reason=cert.reason,
+        mu_solver=1.0 / math.sqrt(res.nu) if res.nu > 0 else math.inf, input_active=False,
+        input_ratio=cert.input_ratio, reason=cert.reason,
     )
-    return syn, z, mu_solver
+    return syn, z, mu_lower
 
 
 def sdp_evaluator(
@@ -605,31 +668,38 @@ def sdp_evaluator(
 ) -> Evaluator:
     """The evaluator g(I, W) of the search: one certified SDP per call.
 
-    With ``duals`` (CVXOPT through cvxpy) it also returns the decay LMI's multiplier for the
-    dual transfer bound; otherwise it calls :func:`designer.lmi.solve_mu` with ``solver``.
-    The lower bound is the smaller of the certified and the solver's mu, less ``REL_TOL``.
+    With ``duals`` (the default) every SDP is solved by CVXOPT on the conic form of
+    :mod:`designer.solvers.cvxopt_conic`, keeping the dual: its objective is the lower bound
+    that proves a leaf or a node worse than the incumbent whatever the primal status says
+    (CVXOPT often stops at "unknown" on good points), and the decay LMI's multiplier feeds the
+    dual transfer bound.  :func:`designer.lmi.solve_mu` (which returns no dual) is the
+    fallback when the point cannot be certified or the input bound is active, and the only
+    path when ``duals`` is false (then ``solver`` chooses).  ``Evaluation.lower`` is the dual
+    bound, or the primal value when the solver reports convergence, less ``REL_TOL``; 0 when
+    neither is available.
     """
     n = model.n_u
-    use_duals = duals and solver.lower() in ("auto", "cvxopt")
-
-    def evaluate(I: int, W: int) -> Evaluation:
+    def evaluate(I: int, W: int, bound: bool = False) -> Evaluation:
         g, w = mask_to_gamma(I, n), mask_to_gamma(W, n)
         if not g.any() or not is_stabilisable(model.A, model.Bu[:, g]):
             return Evaluation(I, W, math.inf, math.inf, False)
-        if use_duals:
-            syn, z, mu_s = _decay_dual_solve(model, g, w, alpha, rho, u_max, p_min_eig)
+        z = None
+        if duals:
+            syn, z, dual_lower = _decay_dual_solve(model, g, w, alpha, rho, u_max, p_min_eig)
         else:
             syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
                            solver=solver)
-            z, mu_s = None, syn.mu_solver
+            dual_lower = 0.0
         if syn.record.status == "unstabilisable":
             return Evaluation(I, W, math.inf, math.inf, False, None, syn)
-        cands = [v for v in (syn.mu if syn.certified else math.nan, mu_s)
-                 if isinstance(v, float) and math.isfinite(v)]
-        lower = min(cands) * (1.0 - REL_TOL) if cands else 0.0
         mu = syn.mu if syn.certified else math.inf
-        return Evaluation(I, W, float(mu), float(lower), bool(syn.certified),
-                          z if (z is not None and math.isfinite(mu_s)) else None, syn)
+        # a lower bound on the SDP optimum: the dual objective when usable; the primal value
+        # only when the solver reports convergence ("optimal"), never at an "unknown" point
+        lower = dual_lower
+        if syn.record.status == "optimal" and math.isfinite(syn.mu_solver):
+            lower = max(lower, min(syn.mu_solver, mu))
+        lower *= 1.0 - REL_TOL
+        return Evaluation(I, W, float(mu), float(lower), bool(syn.certified), z, syn)
 
     return evaluate
 
@@ -741,7 +811,9 @@ def method_c(
         "wall_s": result.wall_s, "gamma": result.gamma.astype(int).tolist(),
         "symmetry_order": search.group.order, "symmetry_rejected": list(search.group.rejected),
         "rows": [(r.k, r.best.mu if r.best else None, r.lower, r.proven) for r in rows],
-        "log": result.log, "bnb": result,
+        "log": result.log,
+        # the search's own record, without the synthesis (MethodResult carries it)
+        "bnb": dataclasses.replace(result, synthesis=None),
     }
     curve = [(float(r.k), float(r.best.mu)) for r in rows if r.best is not None]
     return MethodResult("C", syn, result.lower, result.upper, result.gap, curve, records, details)

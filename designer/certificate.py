@@ -186,5 +186,6 @@ def certify(
     ]
     eigs = {"decay": e_dec, "output": e_out, "input": e_in, "p_min": p_min}
     return Certificate(
-        mu, float(mu0), float(mu1), eigs, not reasons, tol, input_ratio, max_real, "; ".join(reasons)
+        mu, float(mu0), float(mu1), eigs, not reasons, tol, input_ratio, max_real,
+        "; ".join(reasons),
     )

@@ -119,16 +119,15 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_pareto(args: argparse.Namespace) -> int:
-    from designer.pareto import pareto_front, plot_pareto
+    from designer.export import jsonable, write_output_dir
+    from designer.model import build_model
+    from designer.pareto import format_pareto, pareto_front, plot_pareto
 
     cfg, _ = load_config(args.config)
     cfg, _changed = apply_overrides(cfg, args)
     time_limit = _time_limit(args.time_limit)
     alpha = cfg.design.alpha if cfg.design.alpha is not None else 0.1
     out_dir = Path(args.out) if args.out else Path("out") / f"{cfg.name}-pareto"
-    from designer.export import jsonable, write_output_dir
-    from designer.model import build_model
-
     model = build_model(cfg)
     _progress(f"Pareto front of {cfg.name} at alpha = {alpha}")
     res = pareto_front(
@@ -137,12 +136,16 @@ def _cmd_pareto(args: argparse.Namespace) -> int:
         time_limit=time_limit,
     )
     rows = [
-        {"k": r.k, "mu": r.mu, "mu2": None if r.mu is None else r.mu**2,
+        {"k": r.k, "mu": r.mu, "mu2": r.mu**2, "esas": r.esas,
          "gamma": None if r.gamma is None else [int(v) for v in r.gamma],
          "lower": r.lower, "upper": r.upper, "proven": r.proven, "sdps": r.sdps}
         for r in res.rows
     ]
-    doc = jsonable({"config": cfg.name, "alpha": alpha, "rows": rows})
+    doc = jsonable({
+        "config": cfg.name, "alpha": alpha, "disturbance_model": res.disturbance_model,
+        "damaged": list(res.damaged), "proven": res.proven, "sdps": res.sdps,
+        "nodes": res.nodes, "wall_s": res.wall_s, "rows": rows,
+    })
 
     def write_json(p: Path) -> None:
         p.write_text(json.dumps(doc, sort_keys=True, indent=2) + "\n")
@@ -152,13 +155,7 @@ def _cmd_pareto(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({**doc, "out_dir": str(out_dir)}, sort_keys=True))
     else:
-        print(f"alpha = {alpha}")
-        print(f"{'k':>3} {'mu':>10} {'mu^2':>10} {'proven':>7}  ESAs")
-        for r in rows:
-            esas = "-" if r["gamma"] is None else [i + 1 for i, g in enumerate(r["gamma"]) if g]
-            mu = "inf" if r["mu"] is None else f"{r['mu']:.5g}"
-            mu2 = "inf" if r["mu2"] is None else f"{r['mu2']:.5g}"
-            print(f"{r['k']:>3} {mu:>10} {mu2:>10} {'yes' if r['proven'] else 'no':>7}  {esas}")
+        print(format_pareto(res))
         print(f"wrote {out_dir}/pareto.json, pareto.png")
     return 0
 

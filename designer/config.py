@@ -28,6 +28,7 @@ __all__ = [
     "PerformanceConfig",
     "PeriodsConfig",
     "SimulationConfig",
+    "ThermalConfig",
     "builtin_config_text",
     "default_config_text",
     "load_config",
@@ -143,8 +144,38 @@ class SimulationConfig(_Section):
     sampled_mu_tolerance: NonNegative = 0.05
 
 
+class ThermalConfig(_Section):
+    """First-order thermal model of one ESA's coils, C dT/dt = R I^2 - (T - T_amb)/R_th.
+
+    The heat is the Joule loss of the current the design actually drives: the firmware's
+    voltage V = (|u| - force_offset)/force_per_volt (clipped at the supply) across the coil
+    resistance.  Defaults: two coils of 100 turns of AWG 34 (about 2.7 ohm each, in series),
+    a silicone body of a few grams, and a limit fit for a device worn on the skin.
+    """
+
+    coil_resistance_ohm: Positive = 5.4
+    thermal_resistance_K_per_W: Positive = 20.0
+    thermal_capacitance_J_per_K: Positive = 3.0
+    ambient_C: float = 25.0
+    limit_C: float = 80.0
+
+    @model_validator(mode="after")
+    def _limit_above_ambient(self) -> ThermalConfig:
+        if self.limit_C <= self.ambient_C:
+            raise ValueError(
+                f"limit_C ({self.limit_C}) must be above ambient_C ({self.ambient_C}); "
+                "raise the limit or lower the ambient temperature"
+            )
+        return self
+
+
 class PeriodsConfig(_Section):
-    """Time periods of the actuator rotation and their logistic constraints."""
+    """Time periods of the actuator rotation and their logistic constraints.
+
+    ESAs are numbered from 1.  ``forced_off``/``forced_on`` hold one list per period (shorter
+    lists mean no constraint for the remaining periods); ``damaged`` ESAs are off in every
+    period.  ``max_consecutive_on`` and ``min_rest`` count periods of the cyclic schedule.
+    """
 
     count: int = Field(1, ge=1, le=32)
     length_s: Positive = 60.0
@@ -153,6 +184,26 @@ class PeriodsConfig(_Section):
     min_active: int = Field(1, ge=1)
     max_active: int | None = Field(None, ge=1)
     damaged: list[int] = Field(default_factory=list)
+    max_consecutive_on: int | None = Field(None, ge=1)
+    min_rest: int = Field(0, ge=0)
+    thermal: ThermalConfig | None = None
+    switching_margin: float = Field(50.0, ge=1.0)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> PeriodsConfig:
+        for name in ("forced_off", "forced_on"):
+            lists = getattr(self, name)
+            if len(lists) > self.count:
+                raise ValueError(
+                    f"{name} has {len(lists)} lists but there are {self.count} periods; "
+                    "give at most one list per period"
+                )
+        if self.max_active is not None and self.max_active < self.min_active:
+            raise ValueError(
+                f"max_active ({self.max_active}) is below min_active ({self.min_active}); "
+                "make max_active >= min_active"
+            )
+        return self
 
 
 class AdcConfig(_Section):
@@ -205,6 +256,19 @@ class Config(_Section):
                     f"periods.damaged lists ESA {i}, but the network has ESAs 1..{n}; "
                     "number ESAs from 1"
                 )
+        for name in ("forced_off", "forced_on"):
+            for j, period in enumerate(getattr(self.periods, name)):
+                for i in period:
+                    if not 1 <= i <= n:
+                        raise ValueError(
+                            f"periods.{name}[{j}] lists ESA {i}, but the network has ESAs "
+                            f"1..{n}; number ESAs from 1"
+                        )
+        if self.periods.max_active is not None and self.periods.max_active > n:
+            raise ValueError(
+                f"periods.max_active ({self.periods.max_active}) exceeds the {n} ESAs of the "
+                "network; lower it"
+            )
         return self
 
 
@@ -212,6 +276,7 @@ class Config(_Section):
 BUILTIN_CONFIGS: dict[str, str] = {
     "paper": "defaults/paper.toml",
     "paper-2x4": "defaults/paper_2x4.toml",
+    "rotation": "defaults/rotation.toml",
 }
 DEFAULT_CONFIG = "paper"
 

@@ -1,6 +1,6 @@
 """``run_design``: run the configured method, verify what it returns, and write the artefact.
 
-The methods (A: all actuators, designer/lmi.py; B: SCA + slicing, designer/sca.py; C: branch
+The methods (A: all actuators, designer/alpha.py; B: SCA + slicing, designer/sca.py; C: branch
 and bound, designer/bnb.py) each return a :class:`~designer.lmi.MethodResult`.  Whatever they
 say, the design is verified here (designer/verify.py) before anything is written, and a
 design that fails is refused with :class:`~designer.exceptions.VerificationFailed`.
@@ -32,16 +32,26 @@ from designer.model import Model, build_model
 from designer.report import FIGURES, plot_curve, plot_traces, render_report
 from designer.verify import PeriodVerification, require_passed, verify_period
 
-__all__ = ["METHODS", "DesignRun", "run_design", "summary", "write_design"]
+__all__ = ["METHODS", "DesignRun", "PeriodDesign", "run_design", "summary", "write_design"]
 
 Progress = Callable[[str], None]
 
 # method letter -> (module, function); imported when used so each method stays optional
 METHODS: dict[str, tuple[str, str]] = {
-    "A": ("designer.lmi", "method_a"),
+    "A": ("designer.alpha", "method_a"),
     "B": ("designer.sca", "method_b"),
     "C": ("designer.bnb", "method_c"),
 }
+
+
+@dataclass(frozen=True)
+class PeriodDesign:
+    """One period's synthesis and the bounds the method proved for it."""
+
+    synthesis: Any
+    lower: float
+    upper: float
+    gap: float
 
 
 @dataclass
@@ -56,11 +66,20 @@ class DesignRun:
         The TOML text as read.
     model : Model
     method : str
-    result : MethodResult
-        What the method returned (see designer/lmi.py).
-    verification : PeriodVerification
-        The checks of period 0 (the only period designed so far).
+    periods : list of PeriodDesign
+        One per period j = 0..T-1.
+    order, dwell_s : list
+        The cyclic schedule: period indices and how long each runs.
+    verification : list of PeriodVerification
+        The checks of every period's loop.
     estimator : AlphaBeta
+    records : list of dict
+        Solver records of every stage.
+    curve : list of (float, float)
+        The method's curve (mu(alpha) for A and B; best mu per k for C).
+    details : dict
+        Method-specific evidence (for a rotation: the schedule's bounds and the switching
+        check).
     overrides : dict
         What the command line changed relative to the file.
     doc : dict
@@ -71,15 +90,20 @@ class DesignRun:
     config_text: str
     model: Model
     method: str
-    result: Any
-    verification: PeriodVerification
+    periods: list[PeriodDesign]
+    order: list[int]
+    dwell_s: list[float]
+    verification: list[PeriodVerification]
     estimator: AlphaBeta
+    records: list[dict[str, Any]]
+    curve: list[tuple[float, float]]
+    details: dict[str, Any]
     overrides: dict[str, Any] = field(default_factory=dict)
     doc: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def gamma(self) -> list[int]:
-        return [int(v) for v in np.asarray(self.result.synthesis.inputs, dtype=bool)]
+
+def _gamma(syn: Any) -> list[int]:
+    return [int(v) for v in np.asarray(syn.inputs, dtype=bool)]
 
 
 def _call_method(
@@ -90,6 +114,44 @@ def _call_method(
     if method == "C":
         return fn(model, cfg, progress=progress, time_limit=time_limit)
     return fn(model, cfg, progress=progress)
+
+
+def _single_period(
+    method: str, model: Model, cfg: Config, progress: Progress | None, time_limit: float | None
+) -> tuple[list[PeriodDesign], list[int], list[float], list[Any], list[Any], dict[str, Any]]:
+    result = _call_method(method, model, cfg, progress, time_limit)
+    syn = result.synthesis
+    if not syn.certified or not math.isfinite(syn.mu):
+        why = getattr(syn, "reason", "") or "no certified point"
+        raise InfeasibleDesign(
+            f"method {method}: no certified design at alpha = {syn.alpha} ({why}); lower "
+            "design.alpha, widen [design] alpha_min..alpha_max, or allow more ESAs"
+        )
+    period = PeriodDesign(syn, float(result.lower), float(result.upper), float(result.gap))
+    curve = [tuple(map(float, c)) for c in result.curve]
+    return ([period], [0], [cfg.periods.length_s], list(result.records), curve,
+            dict(result.details))
+
+
+def _rotation(
+    model: Model, cfg: Config, progress: Progress | None, time_limit: float | None
+) -> tuple[list[PeriodDesign], list[int], list[float], list[Any], list[Any], dict[str, Any]]:
+    from designer.rotation import design_rotation
+
+    rot = design_rotation(model, cfg, progress=progress, time_limit=time_limit)
+    # each period's selection is fixed, and its SDP at fixed alpha is exact: its mu is both
+    # bounds; what the search proved about the schedule as a whole is in ``rotation``
+    periods = [PeriodDesign(s, float(s.mu), float(s.mu), 0.0) for s in rot.syntheses]
+    details = {
+        "rotation": {
+            "cost": rot.cost, "lower": rot.lower, "gap": rot.gap, "proven": rot.proven,
+            "sdps": rot.sdps, "wall_s": rot.wall_s, "temperatures_C": rot.temperatures_C,
+            "heat_W": rot.heat_W, "log": rot.log,
+        },
+        "switching": rot.switching.as_dict(),
+    }
+    return (periods, list(rot.order), [float(v) for v in rot.dwell_s],
+            [s.record for s in rot.syntheses], [], details)
 
 
 def run_design(
@@ -103,6 +165,10 @@ def run_design(
 ) -> DesignRun:
     """Design, certify and verify; raise rather than return a design that does not hold.
 
+    One period (``periods.count = 1``) runs the configured method; several run the
+    multi-period rotation (designer/rotation.py), whose selections come from method C's
+    search.  Every period's design is then verified on its own (designer/verify.py).
+
     Parameters
     ----------
     cfg : Config
@@ -113,7 +179,7 @@ def run_design(
     progress : callable(str), optional
         Receives one line per step of long work (alpha search, B&B nodes).
     time_limit : float, optional
-        Seconds for method C's search.
+        Seconds for the branch-and-bound searches (method C, the rotation).
     overrides : mapping, optional
         Recorded in design.json (what the command line changed).
 
@@ -122,71 +188,83 @@ def run_design(
     InfeasibleDesign
         The method found no certified design (with what to change).
     VerificationFailed
-        The design failed verification (each reason listed).
+        A period failed verification (each reason listed).
     """
     method = method or cfg.design.method
     if method not in METHODS:
         raise ConfigError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
-    if cfg.periods.count != 1:
-        raise ConfigError(
-            f"periods.count = {cfg.periods.count}: only single-period designs are supported so "
-            "far (one gain set, schedule order [0]); set periods.count = 1"
-        )
     est = alpha_beta_gains(cfg.firmware.estimator_bandwidth_hz, cfg.firmware.control_rate_hz)
     model = build_model(cfg)
-    result = _call_method(method, model, cfg, progress, time_limit)
-    syn = result.synthesis
-    if not syn.certified or not math.isfinite(syn.mu):
-        why = getattr(syn, "reason", "") or "no certified point"
-        raise InfeasibleDesign(
-            f"method {method}: no certified design at alpha = {syn.alpha} ({why}); lower "
-            "design.alpha, widen [design] alpha_min..alpha_max, or allow more ESAs"
-        )
+    if cfg.periods.count == 1:
+        parts = _single_period(method, model, cfg, progress, time_limit)
+    else:
+        if method != "C":
+            raise ConfigError(
+                f"periods.count = {cfg.periods.count} with method {method}: a rotation of "
+                "several periods is designed by the branch and bound; use --method C or "
+                "periods.count = 1"
+            )
+        parts = _rotation(model, cfg, progress, time_limit)
+    periods, order, dwell, records, curve, details = parts
     if progress is not None:
-        progress(f"verifying: certificate, continuous simulation, sampled loop at "
-                 f"{cfg.firmware.control_rate_hz} Hz")
-    ver = verify_period(
-        model, cfg, syn.inputs.astype(int), syn.P, syn.K, syn.alpha,
-        mu0_claim=syn.mu0, mu1_claim=syn.mu1,
-    )
-    require_passed([ver])
+        progress(f"verifying {len(periods)} period(s): certificate, continuous simulation, "
+                 f"sampled loop at {cfg.firmware.control_rate_hz} Hz")
+    vers = [
+        verify_period(
+            model, cfg, np.asarray(_gamma(p.synthesis)), p.synthesis.P, p.synthesis.K,
+            p.synthesis.alpha, mu0_claim=p.synthesis.mu0, mu1_claim=p.synthesis.mu1,
+        )
+        for p in periods
+    ]
+    require_passed(vers)
     run = DesignRun(
-        cfg=cfg, config_text=config_text, model=model, method=method, result=result,
-        verification=ver, estimator=est, overrides=dict(overrides or {}),
+        cfg=cfg, config_text=config_text, model=model, method=method, periods=periods,
+        order=order, dwell_s=dwell, verification=vers, estimator=est,
+        records=[dataclasses.asdict(r) for r in records], curve=curve, details=details,
+        overrides=dict(overrides or {}),
     )
     run.doc = _document(run)
     return run
 
 
 def _document(run: DesignRun) -> dict[str, Any]:
-    res, ver = run.result, run.verification
-    syn, cert = res.synthesis, ver.certificate
-    period = PeriodRecord(
-        gamma=run.gamma,
-        K=np.asarray(syn.K),
-        P=np.asarray(syn.P),
-        alpha=float(syn.alpha),
-        mu=cert.mu,
-        mu0=cert.mu0,
-        mu1=cert.mu1,
-        bounds={"lower": float(res.lower), "upper": float(res.upper), "gap": float(res.gap)},
-        lmi_max_eig=dict(cert.lmi_max_eig),
-    )
-    vj = ver.to_json()
-    vj["periods"] = [ver.to_json()]
-    vj["u_bound"] = cert.u_bound
-    records = [dataclasses.asdict(r) for r in res.records]
+    records = []
+    for p, ver in zip(run.periods, run.verification, strict=True):
+        syn, cert = p.synthesis, ver.certificate
+        records.append(PeriodRecord(
+            gamma=_gamma(syn),
+            K=np.asarray(syn.K),
+            P=np.asarray(syn.P),
+            alpha=float(syn.alpha),
+            mu=cert.mu,
+            mu0=cert.mu0,
+            mu1=cert.mu1,
+            bounds={"lower": p.lower, "upper": p.upper, "gap": p.gap},
+            lmi_max_eig=dict(cert.lmi_max_eig),
+        ))
+    # top level: period 0's checks (the documented keys) and the verdict over every period
+    vj = run.verification[0].to_json()
+    vj["u_bound"] = run.verification[0].certificate.u_bound
+    vj["periods"] = [
+        {**v.to_json(), "u_bound": v.certificate.u_bound} for v in run.verification
+    ]
+    vj["passed"] = all(v.passed for v in run.verification)
+    vj["reasons"] = [r for v in run.verification for r in v.reasons]
+    if "switching" in run.details:
+        vj["switching"] = run.details["switching"]
     return build_design_document(
         cfg=run.cfg,
         config_text=run.config_text,
         model=run.model,
         method=run.method,
-        periods=[period],
+        periods=records,
+        order=run.order,
+        dwell_s=run.dwell_s,
         estimator=run.estimator,
         verification=vj,
-        solver_records=records,
-        curve=[tuple(map(float, c)) for c in res.curve],
-        details=res.details,
+        solver_records=run.records,
+        curve=run.curve,
+        details=run.details,
         overrides=run.overrides,
     )
 
@@ -194,7 +272,7 @@ def _document(run: DesignRun) -> dict[str, Any]:
 def write_design(run: DesignRun, out_dir: Path) -> Path:
     """Write design.json, report.md, design.mat and the figures, all or nothing."""
     doc = run.doc
-    ver = run.verification
+    ver = run.verification[0]
     figures: list[str] = []
 
     def figs(path: Path) -> None:
@@ -225,7 +303,14 @@ def summary(run: DesignRun, out_dir: Path | None) -> dict[str, Any]:
     """The ``--json`` summary: what was designed, where it went, and whether it verified."""
     p0 = run.doc["periods"][0]
     smp = run.doc["verification"]["sampled"]
+    periods = [
+        {"gamma": p["gamma"], "active_esas": [i + 1 for i, g in enumerate(p["gamma"]) if g],
+         "mu": p["mu"], "alpha": p["alpha"]}
+        for p in run.doc["periods"]
+    ]
     return {
+        "periods": periods,
+        "schedule": run.doc["schedule"],
         "out_dir": None if out_dir is None else str(out_dir),
         "hash": run.doc["hash"],
         "method": run.method,

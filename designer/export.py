@@ -123,6 +123,8 @@ def build_design_document(
     model: Model,
     method: str,
     periods: list[PeriodRecord],
+    order: list[int],
+    dwell_s: list[float],
     estimator: AlphaBeta,
     verification: dict[str, Any],
     solver_records: list[dict[str, Any]],
@@ -131,7 +133,10 @@ def build_design_document(
     overrides: Mapping[str, Any],
     created: str | None = None,
 ) -> dict[str, Any]:
-    """The whole design.json document, hash included (see docs/design-json.md)."""
+    """The whole design.json document, hash included (see docs/design-json.md).
+
+    ``order`` and ``dwell_s`` are the cyclic schedule (one period: ``[0]`` and its length).
+    """
     Ts = estimator.Ts
     Ad, Bud = discretise(model.A, model.Bu, Ts)
     _, Bdd = discretise(model.A, model.Bd_all, Ts)
@@ -158,8 +163,8 @@ def build_design_document(
         "periods": [p.to_json() for p in periods],
         "schedule": {
             "period_length_s": cfg.periods.length_s,
-            "order": list(range(len(periods))),
-            "dwell_s": [cfg.periods.length_s] * len(periods),
+            "order": list(order),
+            "dwell_s": list(dwell_s),
         },
         "estimator": {
             "kind": "alpha_beta",
@@ -236,6 +241,9 @@ def write_output_dir(out_dir: Path, writers: Mapping[str, Callable[[Path], None]
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=parent))
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is not
         for name, write in writers.items():
             write(tmp / name)
         old = None

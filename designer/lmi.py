@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from designer.certificate import Certificate, certify
+from designer.config import Config
 from designer.exceptions import DesignDimension
 from designer.model import Model, is_stabilisable, selection_vector
 from designer.solvers import SOLUTION_PRESENT, LmiProblem, SolverResult, adapter
@@ -35,6 +36,7 @@ __all__ = [
     "MethodResult",
     "SolveRecord",
     "Synthesis",
+    "available_actuators",
     "disturbed_channels",
     "solve_mu",
     "synthesize",
@@ -119,8 +121,17 @@ def disturbed_channels(model: Model, gamma: object) -> NDArray[np.bool_]:
     return np.ones(model.n_u, dtype=bool)
 
 
+def available_actuators(cfg: Config, n_u: int) -> NDArray[np.bool_]:
+    """ESAs a method may select: all but ``cfg.periods.damaged`` (1-based numbers)."""
+    mask = np.ones(n_u, dtype=bool)
+    for i in cfg.periods.damaged:
+        mask[i - 1] = False
+    return mask
+
+
 def _check_scalars(alpha: float, rho: float, u_max: float, p_min_eig: float) -> None:
-    for label, value in (("alpha", alpha), ("rho", rho), ("u_max", u_max), ("p_min_eig", p_min_eig)):
+    named = (("alpha", alpha), ("rho", rho), ("u_max", u_max), ("p_min_eig", p_min_eig))
+    for label, value in named:
         if not (np.isfinite(value) and value > 0):
             raise DesignDimension(f"solve_mu: {label} must be a finite number > 0, got {value}")
 
@@ -180,6 +191,7 @@ def solve_mu(
     u_max: float,
     p_min_eig: float = 1e-7,
     solver: str = "auto",
+    input_lmi: str = "auto",
 ) -> Synthesis:
     """The best certified mu for driving ``inputs`` against disturbances on ``disturbed``.
 
@@ -199,6 +211,10 @@ def solve_mu(
         P >= p_min_eig I in scaled coordinates.
     solver : str
         "auto" or a key of :data:`designer.solvers.ADAPTERS`.
+    input_lmi : {"auto", "always"}
+        "auto" drops the input LMI and adds it back only if the point violates the bound;
+        "always" imposes it from the start (saves the first SDP when the caller knows the
+        bound is active, e.g. at neighbouring alphas).
 
     Returns
     -------
@@ -214,6 +230,8 @@ def solve_mu(
             "solve_mu: no disturbance channel selected (disturbed is all false); mu would be 0 "
             "for any stabilising gain; select at least one channel"
         )
+    if input_lmi not in ("auto", "always"):
+        raise DesignDimension(f"solve_mu: input_lmi must be 'auto' or 'always', got {input_lmi!r}")
     mod = adapter(solver)
     t0 = time.perf_counter()
     if not g.any() or not is_stabilisable(model.A, model.Bu[:, g]):
@@ -224,7 +242,7 @@ def solve_mu(
     wall = 0.0
     cert: Certificate | None = None
     input_active = False
-    for with_input in (False, True):
+    for with_input in (False, True) if input_lmi == "auto" else (True,):
         prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input)
         res = mod.solve(prob)
         iterations += max(res.iterations, 0)
@@ -256,6 +274,7 @@ def synthesize(
     u_max: float,
     p_min_eig: float = 1e-7,
     solver: str = "auto",
+    input_lmi: str = "auto",
 ) -> Synthesis:
     """:func:`solve_mu` with the disturbance channels the model's disturbance model implies.
 
@@ -265,5 +284,5 @@ def synthesize(
     g = selection_vector(gamma, model.n_u)
     return solve_mu(
         model, g, disturbed_channels(model, g), alpha, rho=rho, u_max=u_max,
-        p_min_eig=p_min_eig, solver=solver,
+        p_min_eig=p_min_eig, solver=solver, input_lmi=input_lmi,
     )

@@ -51,9 +51,13 @@ def _fmt(v: Any, digits: int = 4) -> str:
     return str(v)
 
 
+def _cell(v: Any) -> str:
+    return _fmt(v).replace("|", "\\|")  # a bare | would end the Markdown cell
+
+
 def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows]
+    lines = ["| " + " | ".join(_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in rows]
     return "\n".join(lines)
 
 
@@ -85,33 +89,36 @@ def plot_traces(
     fig.savefig(directory / FIGURES["norms"], dpi=110)
     written.append(FIGURES["norms"])
 
-    fig = Figure(figsize=(7, 4))
-    ax = fig.subplots()
-    ax.plot(cont.t, cont.norm("u"), label="||u(t)|| continuous")
-    for name, s in sampled.items():
-        ax.plot(s.t, s.norm("u"), "--", label=f"||u|| sampled ({name})")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("N")
-    ax.set_title(f"{title}: input norm (cf. paper Fig. 6); per-ESA limit {force_limit:.3g} N")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(directory / FIGURES["u"], dpi=110)
-    written.append(FIGURES["u"])
+    def two_panels(key: str, signal: str, ylabel: str, heading: str) -> None:
+        # top: the linear loops (continuous and sampled); bottom: the saturated firmware
+        # loop, on its own scale so that it cannot hide the linear response
+        fig = Figure(figsize=(7, 6))
+        top, bottom = fig.subplots(2, 1, sharex=True)
 
-    fig = Figure(figsize=(7, 4))
-    ax = fig.subplots()
-    ax.plot(cont.t, cont.x[:, 0], label="x1(t) continuous")
-    for name, s in sampled.items():
-        ax.plot(s.t, s.x[:, 0], "--", label=f"x1 sampled ({name})")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("m")
-    ax.set_title(f"{title}: first state x1(t) (cf. paper Fig. 7)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(directory / FIGURES["x1"], dpi=110)
-    written.append(FIGURES["x1"])
+        def values(tr: Trace | SampledTrace) -> Any:
+            return tr.norm("u") if signal == "u" else tr.x[:, 0]
+
+        top.plot(cont.t, values(cont), label="continuous")
+        if "linear" in sampled:
+            top.plot(sampled["linear"].t, values(sampled["linear"]), "--", label="sampled loop")
+        top.set_ylabel(ylabel)
+        top.set_title(f"{title}: {heading}")
+        top.legend(fontsize=8)
+        top.grid(alpha=0.3)
+        if "saturated" in sampled:
+            sat = sampled["saturated"]
+            bottom.plot(sat.t, values(sat), color="C2",
+                        label=f"sampled loop, per-ESA force limit {force_limit:.3g} N")
+            bottom.legend(fontsize=8)
+        bottom.set_ylabel(ylabel)
+        bottom.set_xlabel("t [s]")
+        bottom.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(directory / FIGURES[key], dpi=110)
+        written.append(FIGURES[key])
+
+    two_panels("u", "u", "||u|| [N]", "input norm ||u(t)|| (cf. paper Fig. 6)")
+    two_panels("x1", "x1", "x1 [m]", "first state x1(t) (cf. paper Fig. 7)")
     return written
 
 
@@ -170,6 +177,15 @@ def _paper_section(doc: Mapping[str, Any]) -> str:
         "Time: the paper used YALMIP + MOSEK on a 2017 laptop; Delta t here is the wall time "
         "of this machine's solver stages, summed.",
     ]
+    if sum(p0["gamma"]) != paper[2] and method in ("B", "C"):
+        notes.append(
+            f"Selection size: {sum(p0['gamma'])} ESA(s) here against the paper's {paper[2]}. "
+            "Under the `actuator` model a selection also decides where the disturbance enters, "
+            "so fewer ESAs also means fewer disturbance channels; the branch and bound proves "
+            "its count optimal at this alpha and target, which YALMIP's heuristic run did not."
+        )
+    if abs(p0["alpha"] - paper[0]) > 1e-9:
+        notes.append(f"alpha = {_fmt(p0['alpha'])} here against the paper's {paper[0]}.")
     return (
         "## Differences from the paper (Table I, Scenario " + method + ")\n\n"
         + _table(["", "alpha", "mu", "sum Gamma", "Delta t [s]", "Gamma"], rows)
@@ -206,6 +222,25 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
     out.append(_table(
         ["period", "active ESAs", "sum Gamma", "alpha", "mu", "mu^2", "mu0", "mu1",
          "lower", "upper", "gap"], rows))
+    sched = doc["schedule"]
+    out += [
+        "",
+        f"Schedule: periods {sched['order']} in a cycle, dwell {sched['dwell_s']} s.",
+    ]
+    if len(doc["periods"]) > 1:
+        out += ["", "Every period's own loop (the tables below give period 0 in full):", ""]
+        out.append(_table(
+            ["period", "Hurwitz", "max ||p||", "mu rho", "spectral radius", "mu_sampled",
+             "passed"],
+            [[j, v["hurwitz"], v["sim"]["max_p_norm"], v["sim"]["bound_p"],
+              v["sampled"]["spectral_radius"], v["sampled"]["mu_sampled"], v["passed"]]
+             for j, v in enumerate(ver.get("periods", []))]))
+    if "switching" in ver:
+        sw = ver["switching"]
+        out += ["", "Switching between periods (dwell-time certificate and simulation across "
+                "every switch):", ""]
+        out.append(_table(["quantity", "value"], [[k, v] for k, v in sw.items()
+                                                  if not isinstance(v, list | dict)]))
     out += ["", "## Certificate: largest eigenvalue of each LMI (<= 0 holds)", ""]
     out.append(_table(
         ["period", "decay", "output", "input", "lambda_min(P)"],

@@ -2,7 +2,9 @@
 
 Per control tick k (t_k = k Ts), in this order, exactly as the firmware core does it:
 
-1. measure the positions y_k = x_p(t_k) (optionally rounded to the ADC quantum);
+1. measure the positions y_k = x_p(t_k) (optionally through the 10-bit ADC: counts =
+   floor(zero_count + x / metres_per_count + 1/2) clipped to 0..1023, read back as
+   (counts - zero_count) metres_per_count, as hil/adc.py and the firmware do);
 2. update the alpha-beta estimator (designer/estimator.py) with y_k, giving x̂_k, v̂_k;
 3. u_k = -K [x̂_k; v̂_k] (only active ESAs have non-zero rows), then clip every ESA to
    [-f_max, f_max] (the force range of the force-voltage map);
@@ -21,6 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
 
+from designer.config import AdcConfig
 from designer.estimator import AlphaBeta, estimator_matrices, estimator_step
 from designer.model import Model, selection_vector
 from designer.simulate import full_gain, oscillator_system
@@ -34,6 +37,7 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
+ADC_MAX_COUNT = 1023  # 10-bit converter
 
 
 @dataclass(frozen=True)
@@ -117,7 +121,7 @@ def simulate_sampled(
     amplitude: float,
     omega: float,
     force_limit: float | None,
-    adc_quantum: float | None = None,
+    adc: AdcConfig | None = None,
 ) -> SampledTrace:
     """Simulate the firmware's loop tick by tick (see the module docstring for the order).
 
@@ -138,8 +142,9 @@ def simulate_sampled(
         d(t) = amplitude cos(omega t) on every disturbance channel.
     force_limit : float or None
         Per-ESA saturation |u_i| <= force_limit, N; None for the linear loop.
-    adc_quantum : float or None
-        Position resolution, m per count; None for exact positions.
+    adc : AdcConfig or None
+        The position sensors' calibration (``cfg.firmware.adc``) to quantise the
+        measurements as the 10-bit ADC does; None for exact positions.
 
     Returns
     -------
@@ -175,8 +180,10 @@ def simulate_sampled(
         xi[n_x], xi[n_x + 1] = np.cos(omega * t[k]), np.sin(omega * t[k])
         x = xi[:n_x]
         y = x[:n_m]
-        if adc_quantum is not None:
-            y = np.round(y / adc_quantum) * adc_quantum
+        if adc is not None:
+            q, z = adc.metres_per_count, adc.zero_count
+            counts = np.clip(np.floor(z + y / q + 0.5), 0, ADC_MAX_COUNT)
+            y = (counts - z) * q
         xhat, vhat = estimator_step(xhat, vhat, y, gains)
         demand = -Kf @ np.concatenate([xhat, vhat])
         applied = demand

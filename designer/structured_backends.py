@@ -12,14 +12,16 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
 from designer.structured_conic import ConicData
 
-__all__ = ["BackendResult", "solve_cvxopt", "solve_scs", "solve_sdpa"]
+__all__ = ["BackendResult", "solve_cvxopt", "solve_scs"]
 
 Array = NDArray[np.float64]
 
@@ -37,7 +39,7 @@ class BackendResult:
     warm: dict[str, Array] | None = None
 
 
-def solve_cvxopt(data: ConicData, tol: float = 1e-7) -> BackendResult:
+def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, kkt: str = "sparse") -> BackendResult:
     """Solve with ``cvxopt.solvers.conelp`` on the full-vec 's' cone format.
 
     Parameters
@@ -45,9 +47,14 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7) -> BackendResult:
     data : ConicData
     tol : float
         abstol and feastol (reltol is 1e-6, as in the cvxpy adapter).
+    kkt : {"sparse", "chol"}
+        "sparse": the Schur complement from the sparse LMI data
+        (:mod:`designer.structured_kkt`); "chol": CVXOPT's own dense KKT solver.
     """
     import cvxopt
     from cvxopt import solvers
+
+    from designer.structured_kkt import sparse_schur_kktsolver
 
     G = sp.vstack([-lmi.F for lmi in data.lmis], format="coo")
     h = np.concatenate([lmi.F0 for lmi in data.lmis])
@@ -55,10 +62,17 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7) -> BackendResult:
     dims = {"l": 0, "q": [], "s": [lmi.k for lmi in data.lmis]}
     opts = {"show_progress": False, "abstol": tol, "reltol": 1e-6, "feastol": tol,
             "maxiters": 100}
+    kktsolver: Any = "chol"
+    if kkt == "sparse":
+        kktsolver = sparse_schur_kktsolver([(-lmi.F).tocsc() for lmi in data.lmis], dims["s"])
     t0 = time.perf_counter()
     try:
-        sol = solvers.conelp(cvxopt.matrix(data.c), Gc, cvxopt.matrix(h), dims, options=opts)
-    except (ValueError, ArithmeticError) as exc:
+        # one BLAS thread: measured 90-260x faster Cholesky on this shared 2-core machine
+        # than OpenBLAS's default threads fighting the neighbours (CVXOPT's BLAS is 1 thread)
+        with threadpool_limits(limits=1, user_api="blas"):
+            sol = solvers.conelp(cvxopt.matrix(data.c), Gc, cvxopt.matrix(h), dims,
+                                 kktsolver=kktsolver, options=opts)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         return BackendResult(None, f"error: {exc}", -1, tol, time.perf_counter() - t0, "CVXOPT")
     wall = time.perf_counter() - t0
     status = {"optimal": "optimal", "unknown": "unknown", "primal infeasible": "infeasible",
@@ -128,26 +142,3 @@ def solve_scs(
     return BackendResult(x, status, int(info["iter"]), eps, wall, "SCS-direct",
                          {"x": sol["x"], "y": sol["y"], "s": sol["s"]})
 
-
-def solve_sdpa(data: ConicData, eps: float = 1e-7, *, threads: int = 1) -> BackendResult:
-    """Solve with SDPA (``sdpa-python``): its Schur complement exploits the sparse LMI data.
-
-    The SDP is handed over in SDPA's native LMI form (free variables x, F0 + F x >= 0).
-    """
-    import sdpap
-    from sdpap.symcone import SymCone
-
-    F = sp.vstack([lmi.F for lmi in data.lmis], format="csc")
-    F0 = np.concatenate([lmi.F0 for lmi in data.lmis])
-    K = SymCone(f=data.m)
-    J = SymCone(s=tuple(lmi.k for lmi in data.lmis))
-    opts = {"print": "no", "epsilonStar": eps, "epsilonDash": eps, "numThreads": threads}
-    t0 = time.perf_counter()
-    x, _y, info, _timeinfo, sdpainfo = sdpap.solve(F, sp.csc_matrix(-F0[:, None]),
-                                                   sp.csc_matrix(data.c[:, None]), K, J, opts)
-    wall = time.perf_counter() - t0
-    phase = str(info.get("phasevalue", "unknown"))
-    status = {"pdOPT": "optimal", "pFEAS_dFEAS": "optimal_inaccurate", "pdFEAS": "optimal_inaccurate",
-              "pINF_dFEAS": "unbounded", "pFEAS_dINF": "infeasible"}.get(phase, "unknown")
-    xs = None if x is None else np.asarray(x.todense() if sp.issparse(x) else x).ravel()
-    return BackendResult(xs, status, int(info.get("iteration", -1)), eps, wall, "SDPA-direct")

@@ -261,17 +261,29 @@ def reduce_problem(A: Array, B: Array, W: Array, C: Array, D: Array, n_mass: int
             continue
         mirrored += 1
         for sign, (Qx, Ru, Vw) in zip("+-", halves, strict=True):
-            Ch, Dh = Cg @ Qx, Dg @ Ru
-            keep = np.any(Ch != 0, axis=1) | np.any(Dh != 0, axis=1)
-            if not keep.any():
-                keep[0] = True
-            sub = Subsystem(Qx.T @ Ag @ Qx, Qx.T @ Bg @ Ru, Qx.T @ Wg @ Vw, Ch[keep], Dh[keep])
+            Ch, Dh = _compress(Cg @ Qx, Dg @ Ru)
+            sub = Subsystem(Qx.T @ Ag @ Qx, Qx.T @ Bg @ Ru, Qx.T @ Wg @ Vw, Ch, Dh)
             subsystems.append(sub)
             blocks.append(Block(len(subsystems) - 1, Qg @ Qx, Rg @ Ru,
                                 f"group {len(keys) - 1} mirror {sign}"))
         notes.append(f"group {gi} ({xs.size} states): mirror split into "
                      f"{halves[0][0].shape[1]} + {halves[1][0].shape[1]} states")
     return Reduction(subsystems, blocks, len(groups), identical, mirrored, notes)
+
+
+def _compress(C: Array, D: Array) -> tuple[Array, Array]:
+    """An output pair with the same Gram and as few rows as its rank (a smaller output LMI).
+
+    The mirror halves inherit every output row, though only rank [C D] of them are
+    independent; the output LMI's size n + rows drives the solver's cost.
+    """
+    n = C.shape[1]
+    F = _factor(_gram(C, D))
+    if F.shape[0] == 0:
+        F = np.zeros((1, n + D.shape[1]))
+    if F.shape[0] >= C.shape[0]:
+        return C, D
+    return F[:, :n], F[:, n:]
 
 
 def _group_output(C: Array, D: Array, xs: Index, us: Index, Hg: Array) -> tuple[Array, Array]:
@@ -283,7 +295,7 @@ def _group_output(C: Array, D: Array, xs: Index, us: Index, Hg: Array) -> tuple[
     rows = np.any(C[:, xs] != 0, axis=1) | np.any(D[:, us] != 0, axis=1)
     Cg, Dg = C[np.ix_(rows, xs)], D[np.ix_(rows, us)]
     if rows.any() and _close(_gram(Cg, Dg), Hg, float(np.max(np.abs(Hg)))):
-        return Cg, Dg
+        return _compress(Cg, Dg)
     F = _factor(Hg)
     if F.shape[0] == 0:
         F = np.zeros((1, Hg.shape[0]))

@@ -436,10 +436,9 @@ def verify_period(
         mu0_claim=mu0_claim,
         mu1_claim=mu1_claim,
     )
-    mu = cert.mu if np.isfinite(cert.mu) else float("inf")
-    cont = check_continuous(model, cfg, gamma, K, mu)
+    cont = check_continuous(model, cfg, gamma, K, cert.mu)
     samp, straces = check_sampled(
-        model, cfg, gamma, K, mu, cont.max_p_norm / perf.rho, K_firmware=K_firmware
+        model, cfg, gamma, K, cert.mu, cont.max_p_norm / perf.rho, K_firmware=K_firmware
     )
     return PeriodVerification(
         certificate=cert, continuous=cont, sampled=samp, sampled_traces=straces

@@ -28,14 +28,19 @@ MCU := atmega2560
 F_CPU := 16000000UL
 ifeq ($(PIL),1)
 AVR_OUT := $(BUILD_DIR)/avr-pil
-AVR_DEFS := -DEXO_PIL
+SIMAVR_INC ?= /usr/include/simavr
+AVR_DEFS := -DEXO_PIL -idirafter $(SIMAVR_INC)
+# keep the .mmcu section through --gc-sections, where simavr looks for it
+AVR_PIL_LDFLAGS := -Wl,--undefined=_mmcu,--section-start=.mmcu=0x910000
 else
 AVR_OUT := $(BUILD_DIR)/avr
 AVR_DEFS :=
+AVR_PIL_LDFLAGS :=
 endif
 AVR_CFLAGS := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DHAL_BACKEND_AVR $(AVR_DEFS) $(WARN) -O2 \
-	-ffunction-sections -fdata-sections -fstack-usage -I$(FW_DIR)/hal/avr $(INC)
-AVR_LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections -Wl,-Map=$(AVR_OUT)/exo.map
+	-ffunction-sections -fdata-sections -I$(FW_DIR)/hal/avr $(INC)
+STACK_USAGE := -fstack-usage
+AVR_LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections -Wl,-Map=$(AVR_OUT)/exo.map $(AVR_PIL_LDFLAGS)
 AVR_SRC := $(CORE_SRC) $(wildcard $(FW_DIR)/hal/avr/*.c)
 AVR_OBJ := $(patsubst $(FW_DIR)/%.c,$(AVR_OUT)/obj/%.o,$(AVR_SRC))
 
@@ -60,7 +65,10 @@ avr: check-generated $(AVR_OUT)/exo.hex
 
 $(AVR_OUT)/obj/%.o: $(FW_DIR)/%.c $(CORE_HDR) $(GEN_HDR) $(wildcard $(FW_DIR)/hal/avr/*.h)
 	@mkdir -p $(dir $@)
-	$(AVR_CC) $(AVR_CFLAGS) -c $< -o $@
+	$(AVR_CC) $(AVR_CFLAGS) $(STACK_USAGE) -c $< -o $@
+
+# naked, frameless: -fstack-usage refuses it
+$(AVR_OUT)/obj/hal/avr/init3.o: STACK_USAGE :=
 
 $(AVR_OUT)/exo.elf: $(AVR_OBJ)
 	$(AVR_CC) $(AVR_LDFLAGS) $^ -o $@

@@ -26,8 +26,8 @@ from firmware.protocol_spec import Spec, load_spec
 from firmware.quantise import FORCE_LIMIT, FixedFormat, quantise
 
 __all__ = [
-    "F_CPU",
     "FW_VERSION",
+    "F_CPU",
     "TEMPLATES",
     "Generated",
     "codegen",
@@ -59,6 +59,14 @@ class Generated:
 
 def _f32_bits(x: float) -> int:
     return int(struct.unpack("<I", struct.pack("<f", x))[0])
+
+
+def _c_float(x: float) -> str:
+    """A C float literal that reads back to the same float32 (9 significant digits)."""
+    t = f"{x:.9g}"
+    if not any(c in t for c in ".en"):
+        t += ".0"
+    return t + "f"
 
 
 def _timing(fw: dict[str, Any], src: str) -> dict[str, int]:
@@ -104,7 +112,7 @@ def tables_image(ctx: dict[str, Any]) -> bytes:
     out += struct.pack(f"<{len(ctx['K_shift'])}h", *ctx["K_shift"])
     out += struct.pack(f"<{len(ctx['masks'])}H", *ctx["masks"])
     out += struct.pack(f"<{len(ctx['order'])}H", *ctx["order"])
-    out += struct.pack("<6h", *ctx["est"])
+    out += struct.pack("<3H", *ctx["est"])
     out += struct.pack("<hhHHhh", ctx["duty_shift"], ctx["adc_zero"], ctx["adc_min"],
                        ctx["adc_max"], ctx["pos_limit"], ctx["vel_limit"])
     out += bytes(ctx["hash_bytes"])
@@ -133,7 +141,7 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
                            f"than the protocol's max_frame_bytes = {spec.max_frame_bytes}")
     if fmt_name == "float":
         K_values = [[[float(v) for v in row] for row in G] for G in fmt.K_float]
-        K_rows = [[[f"{v:.9g}f" for v in row] for row in G] for G in K_values]
+        K_rows = [[[_c_float(v) for v in row] for row in G] for G in K_values]
         K_shift = [0] * d.n_periods
         notes = ["Gains: float, force LSB per state LSB (no quantisation beyond float32)."]
     else:
@@ -167,11 +175,11 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "dir_bits": [p[2] for p in pins.dir], "enable": pins.enable,
         "adc_channels": list(pins.adc_channels),
         "dwell_ticks": [max(1, round(s * t["rate"])) for s in d.dwell_s],
-        "duty_gain": fmt.duty_gain, "duty_offset": fmt.duty_offset, "duty_shift": fmt.duty_shift,
+        "compensate": int(d.compensate_offset), "duty_gain": fmt.duty_gain,
+        "duty_offset": fmt.duty_offset, "duty_shift": fmt.duty_shift,
         "K_values": K_values, "K_rows": K_rows, "K_shift": K_shift, "masks": masks,
         "order": list(d.order),
-        "est": [fmt.est_tsv[0], fmt.est_tsv[1], fmt.est_a[0], fmt.est_a[1], fmt.est_b[0],
-                fmt.est_b[1]],
+        "est": [fmt.est_tsv, fmt.est_a, fmt.est_b],
         "adc_zero": fmt.adc_zero, "adc_min": int(d.adc["valid_min_count"]),
         "adc_max": int(d.adc["valid_max_count"]), "pos_limit": fmt.pos_limit,
         "vel_limit": fmt.vel_limit, "spec": spec,

@@ -29,6 +29,9 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = 1
+_REDO = "re-run `exo design` to write a complete design.json"
+_BROKEN = "the design is broken; re-run `exo design`"
+_FIX = "fix the config and re-run `exo design`"
 Array = NDArray[np.float64]
 
 
@@ -86,7 +89,7 @@ class _Reader:
     def obj(self, d: Any, key: str, path: str) -> dict[str, Any]:
         full = f"{path}.{key}" if path else key
         if not isinstance(d, dict) or key not in d:
-            raise self.fail(full, "is missing", "re-run `exo design` to write a complete design.json")
+            raise self.fail(full, "is missing", _REDO)
         v = d[key]
         if not isinstance(v, dict):
             raise self.fail(full, f"must be an object, got {type(v).__name__}",
@@ -99,14 +102,14 @@ class _Reader:
         if key not in d:
             if default is not None:
                 return default
-            raise self.fail(full, "is missing", "re-run `exo design` to write a complete design.json")
+            raise self.fail(full, "is missing", _REDO)
         v = d[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise self.fail(full, f"must be a number, got {v!r}", "see docs/design-json.md")
         if not math.isfinite(v):
-            raise self.fail(full, f"is {v} (not finite)", "the design is broken; re-run `exo design`")
+            raise self.fail(full, f"is {v} (not finite)", _BROKEN)
         if positive and v <= 0:
-            raise self.fail(full, f"must be > 0, got {v}", "fix the config and re-run `exo design`")
+            raise self.fail(full, f"must be > 0, got {v}", _FIX)
         return float(v)
 
     def integer(self, d: dict[str, Any], key: str, path: str, lo: int, hi: int,
@@ -115,18 +118,18 @@ class _Reader:
         if key not in d:
             if default is not None:
                 return default
-            raise self.fail(full, "is missing", "re-run `exo design` to write a complete design.json")
+            raise self.fail(full, "is missing", _REDO)
         v = d[key]
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.fail(full, f"must be an integer, got {v!r}", "see docs/design-json.md")
         if not lo <= v <= hi:
-            raise self.fail(full, f"is {v}, outside {lo}..{hi}", "fix the config and re-run `exo design`")
+            raise self.fail(full, f"is {v}, outside {lo}..{hi}", _FIX)
         return v
 
     def matrix(self, d: dict[str, Any], key: str, path: str, shape: tuple[int, int]) -> Array:
         full = f"{path}.{key}" if path else key
         if key not in d:
-            raise self.fail(full, "is missing", "re-run `exo design` to write a complete design.json")
+            raise self.fail(full, "is missing", _REDO)
         try:
             a = np.asarray(d[key], dtype=np.float64)
         except (TypeError, ValueError):
@@ -139,7 +142,7 @@ class _Reader:
         if bad.size:
             i, j = bad[0]
             raise self.fail(f"{full}[{i}][{j}]", f"is {a[i, j]} (not finite)",
-                            "the design is broken; re-run `exo design`")
+                            _BROKEN)
         return a
 
 

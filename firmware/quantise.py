@@ -29,11 +29,13 @@ from designer.exceptions import ExoUserError
 from firmware.design_io import FirmwareDesign
 
 __all__ = [
+    "EST_Q",
     "FORCE_LIMIT",
     "INT32_MAX",
     "FixedFormat",
     "QuantisationError",
     "const_q",
+    "est_q16",
     "gain_q",
     "quantise",
 ]
@@ -62,6 +64,24 @@ def const_q(value: float, name: str, max_q: int = 30) -> tuple[int, int]:
         raise QuantisationError(f"{name} = {value:.4g} is too small for a 16-bit constant at shift "
                                 f"{max_q}")
     return int(m), q
+
+
+EST_Q = 16
+
+
+def est_q16(value: float, name: str) -> int:
+    """Unsigned 16-bit mantissa of an estimator constant in [0, 1) at shift 16.
+
+    A fixed shift of 16 makes the rescaling a byte move on the AVR (a variable or odd shift
+    of an int32 is a loop of 5 cycles per bit there).
+    """
+    m = round(value * 2**EST_Q)
+    if not 0 < m <= 0xFFFF:
+        raise QuantisationError(
+            f"{name} = {value:.4g} must lie in (0, 1) for the firmware's estimator; "
+            "check the estimator gains in design.json (estimator.alpha, estimator.beta)"
+        )
+    return int(m)
 
 
 def gain_q(G: Array, limits: Array, name: str) -> tuple[NDArray[np.int16], int, float]:
@@ -101,9 +121,9 @@ class FixedFormat:
     K_float: tuple[Array, ...]   # force LSB per state LSB (the float build's table)
     K_rel_error: tuple[float, ...]   # max |K_q - K| / max |K| per period
     acc_bound: tuple[float, ...]
-    est_tsv: tuple[int, int]
-    est_a: tuple[int, int]
-    est_b: tuple[int, int]
+    est_tsv: int   # uint16 mantissas at shift EST_Q
+    est_a: int
+    est_b: int
     duty_gain: int
     duty_offset: int
     duty_shift: int
@@ -134,6 +154,13 @@ def quantise(d: FirmwareDesign, pwm_top: int) -> FixedFormat:
     v_range = 4.0 * w_max * x_half
     vel_limit = INT16_MAX
     vel_lsb = v_range / vel_limit
+    # beta's velocity correction beta*pos_lsb/(Ts*vel_lsb) must stay below 1 (a 0.16
+    # mantissa); coarsen the velocity LSB, i.e. widen the range, if it would not.
+    Ts = d.Ts
+    min_vel_lsb = d.est_beta * pos_lsb / Ts / 0.98
+    if vel_lsb < min_vel_lsb:
+        vel_lsb = min_vel_lsb
+        v_range = vel_lsb * vel_limit
     force_lsb = d.max_force / FORCE_LIMIT
     n = d.n_mass
     state_lsb = np.concatenate([np.full(n, pos_lsb), np.full(n, vel_lsb)])
@@ -149,16 +176,15 @@ def quantise(d: FirmwareDesign, pwm_top: int) -> FixedFormat:
         kmax = float(np.max(np.abs(K)))
         errs.append(float(np.max(np.abs(back - K))) / kmax if kmax else 0.0)
         accs.append(acc)
-    Ts = d.Ts
-    est_tsv = const_q(Ts * vel_lsb / pos_lsb, "estimator Ts * velocity LSB / position LSB")
-    est_a = const_q(d.est_alpha, "estimator alpha", max_q=15)
-    est_b = const_q(d.est_beta * pos_lsb / (Ts * vel_lsb), "estimator beta / Ts (in LSB)")
+    est_tsv = est_q16(Ts * vel_lsb / pos_lsb, "estimator Ts * velocity LSB / position LSB")
+    est_a = est_q16(d.est_alpha, "estimator alpha")
+    est_b = est_q16(d.est_beta * pos_lsb / (Ts * vel_lsb), "estimator beta / Ts (in LSB)")
     # duty = (|u| * gain + offset) >> shift; at |u| = FORCE_LIMIT the duty must be TOP.
     denom = d.force_per_volt * d.supply_voltage
     g = force_lsb * pwm_top / denom
     o = (-d.force_offset * pwm_top / denom) if d.compensate_offset else 0.0
     shift = 30
-    while shift > 0 and (FORCE_LIMIT * g + abs(o)) * 2**shift + 2**shift > INT32_MAX:
+    while shift > 1 and (FORCE_LIMIT * g + abs(o) + 1) * 2**shift + 2**shift > INT32_MAX:
         shift -= 1
     return FixedFormat(
         pos_shift=pos_shift, pos_lsb=pos_lsb, vel_lsb=vel_lsb, force_lsb=force_lsb,
@@ -166,6 +192,8 @@ def quantise(d: FirmwareDesign, pwm_top: int) -> FixedFormat:
         adc_zero=round(zero * 2**pos_shift), state_lsb=state_lsb, state_limit=state_limit,
         K_int=tuple(K_int), K_shift=tuple(K_shift), K_float=tuple(K_float),
         K_rel_error=tuple(errs), acc_bound=tuple(accs), est_tsv=est_tsv, est_a=est_a,
-        est_b=est_b, duty_gain=round(g * 2**shift), duty_offset=round(o * 2**shift),
+        # the offset also carries the rounding half, so that full force is exactly TOP
+        est_b=est_b, duty_gain=round(g * 2**shift),
+        duty_offset=round(o * 2**shift) + 2 ** (shift - 1),
         duty_shift=shift, pwm_top=pwm_top,
     )

@@ -19,7 +19,7 @@ from designer.config import Config, load_config
 from designer.model import build_model
 from firmware.design_io import canonical_hash
 
-__all__ = ["alpha_beta_gains", "fixture_design", "write_fixture"]
+__all__ = ["alpha_beta_gains", "fixture_design", "rehash", "variant_config", "write_fixture"]
 
 
 def alpha_beta_gains(bandwidth_hz: float, rate_hz: float) -> tuple[float, float]:
@@ -88,6 +88,34 @@ def fixture_design(
         "method": "A",
         "created": "2026-01-01T00:00:00Z",
     }
+    doc["hash"] = canonical_hash(doc)
+    return doc
+
+
+def variant_config(**firmware: object) -> tuple[Config, str]:
+    """The built-in config with some [firmware] / [periods] keys replaced (for tests).
+
+    Keys ``periods_length_s`` and ``number_format`` etc. map to their sections; the TOML text
+    is rebuilt so that design.json's ``config_text`` stays truthful.
+    """
+    import tomllib
+
+    import tomli_w
+
+    from designer.config import default_config_text, parse_config
+
+    raw = tomllib.loads(default_config_text())
+    for k, v in firmware.items():
+        if k.startswith("periods_"):
+            raw["periods"][k.removeprefix("periods_")] = v
+        else:
+            raw["firmware"][k] = v
+    text = tomli_w.dumps(raw)
+    return parse_config(text, "test variant"), text
+
+
+def rehash(doc: dict[str, Any]) -> dict[str, Any]:
+    """Recompute the content hash after a test edited the document."""
     doc["hash"] = canonical_hash(doc)
     return doc
 

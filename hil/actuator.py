@@ -47,6 +47,16 @@ class ActuatorModel:
         self.force_offset = float(force_offset)
         self.positive_dir_level = int(positive_dir_level)
         self._volts_per_count = self.supply_voltage / self.top
+        # The hot path looks forces up in a table indexed by (direction level, duty): the
+        # same arithmetic as :meth:`voltage` and the map, evaluated once per duty count.
+        duty = np.arange(self.top + 1)
+        table = np.zeros((2, self.top + 1))
+        for level in (0, 1):
+            table[level] = self._map(self.voltage(duty, np.full_like(duty, level), 1))
+        self._table = table.ravel()
+        self._stride = self.top + 1
+        self._idx = np.zeros(8, dtype=np.intp)
+        self._zero = np.zeros(8)
 
     @property
     def force_lsb(self) -> float:
@@ -62,9 +72,39 @@ class ActuatorModel:
         v = sign * d * self._volts_per_count
         return v if enable else np.zeros_like(v)
 
+    def _map(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.where(v != 0.0, self.force_per_volt * v + np.sign(v) * self.force_offset, 0.0)
+
     def force(
         self, duty: NDArray[np.integer], direction: NDArray[np.integer], enable: int
     ) -> NDArray[np.float64]:
-        """Forces, N, from the force-voltage map with its offset."""
-        v = self.voltage(duty, direction, enable)
-        return np.where(v != 0.0, self.force_per_volt * v + np.sign(v) * self.force_offset, 0.0)
+        """Forces, N, from the force-voltage map with its offset (a fresh array)."""
+        return self._map(self.voltage(duty, direction, enable))
+
+    def force_into(
+        self, duty: NDArray[np.int16], direction: NDArray[np.uint8], out: NDArray[np.float64]
+    ) -> None:
+        """The forces of an enabled bridge set, by table look-up, written into ``out``.
+
+        Direction levels must be 0 or 1 and duties 0..TOP (the SIL API's contract).
+        """
+        idx = self._idx
+        idx[:] = direction
+        idx *= self._stride
+        idx += duty
+        np.take(self._table, idx, out=out)
+
+    def force_fast(
+        self, duty: NDArray[np.int16], direction: NDArray[np.uint8], enable: int
+    ) -> NDArray[np.float64]:
+        """:meth:`force` for 8 channels by table look-up; returns a reused buffer.
+
+        Direction levels must be 0 or 1 and duties 0..TOP (the SIL API's contract).
+        """
+        if not enable:
+            return self._zero
+        idx = self._idx
+        idx[:] = direction
+        idx *= self._stride
+        idx += duty
+        return self._table[idx]

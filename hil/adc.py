@@ -21,6 +21,8 @@ __all__ = ["ADC_CHANNELS", "ADC_MAX", "AdcModel"]
 
 ADC_CHANNELS = 16
 ADC_MAX = 1023
+# the clip ufunc itself; np.clip's Python wrapper costs several times more per call
+_clip = np.clip if not hasattr(np, "_core") else getattr(np._core.umath, "clip", np.clip)
 
 
 class AdcModel:
@@ -43,26 +45,76 @@ class AdcModel:
         self._scale = 1.0 / cal.metres_per_count
         self._offset = cal.zero_count + 0.5
         self._tmp = np.zeros(len(cal.channels))
-        self._out = np.full(ADC_CHANNELS, int(np.floor(cal.zero_count + 0.5)), dtype=np.uint16)
+        self._rest = int(np.floor(cal.zero_count + 0.5))  # unused channels read x = 0
+        self._out = np.full(ADC_CHANNELS, self._rest, dtype=np.uint16)
         self._held: dict[int, int] = {}
+        self._identity = list(cal.channels) == list(range(len(cal.channels)))
 
     def counts(self, positions: NDArray[np.float64]) -> NDArray[np.uint16]:
-        """The counts of all 16 channels for the given positions (a reused buffer)."""
+        """The counts of all 16 channels for the given positions (a new array)."""
+        out = np.empty(ADC_CHANNELS, dtype=np.uint16)
+        self.counts_into(positions, out)
+        return out
+
+    def counts_into(self, positions: NDArray[np.float64], out: NDArray[np.uint16]) -> None:
+        """:meth:`counts` written into ``out`` (16 channels), for the lockstep's trace rows."""
         tmp = self._tmp
         np.multiply(positions, self._scale, out=tmp)
         if self.noise_std_m:
             tmp += self.rng.standard_normal(tmp.shape[0]) * (self.noise_std_m * self._scale)
         tmp += self._offset
         np.floor(tmp, out=tmp)
-        np.clip(tmp, 0, ADC_MAX, out=tmp)
-        self._out[self._channels] = tmp
+        np.minimum(tmp, ADC_MAX, out=tmp)  # np.clip costs ~10x more per call
+        np.maximum(tmp, 0.0, out=tmp)
+        if self._identity:
+            out[: tmp.shape[0]] = tmp
+            if tmp.shape[0] < ADC_CHANNELS:
+                out[tmp.shape[0] :] = self._rest
+        else:
+            out[:] = self._rest
+            out[self._channels] = tmp
         for ch, value in self._held.items():
-            self._out[ch] = value
-        return self._out
+            out[ch] = value
+        self._out = out
+
+    def scaled_map(self, n_x: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(Cy, c0) with Cy x + c0 = x_p / metres_per_count + zero_count + 1/2 per sensor.
+
+        A plant that computes this alongside its state (:meth:`hil.plant.Plant.set_output_map`)
+        lets :meth:`convert_scaled` finish the conversion in two vector operations.
+        """
+        n = len(self.cal.channels)
+        Cy = np.zeros((n, n_x))
+        Cy[:, :n] = np.eye(n) * self._scale
+        return Cy, np.full(n, self._offset)
+
+    def convert_scaled(self, scaled: NDArray[np.float64], out: NDArray[np.uint16]) -> None:
+        """:meth:`counts_into` from the scaled positions of :meth:`scaled_map`.
+
+        Clipping to [0, 1023] first makes the cast's truncation a floor, so this is the same
+        quantiser as :meth:`counts_into` (a test holds them equal).
+        """
+        tmp = self._tmp
+        if self.noise_std_m:
+            np.add(
+                scaled,
+                self.rng.standard_normal(tmp.shape[0]) * (self.noise_std_m * self._scale),
+                out=tmp,
+            )
+            _clip(tmp, 0.0, ADC_MAX, out=tmp)
+        else:
+            _clip(scaled, 0.0, ADC_MAX, out=tmp)
+        if self._identity:
+            out[: tmp.shape[0]] = tmp
+        else:
+            out[self._channels] = tmp
+        for ch, value in self._held.items():
+            out[ch] = value
+        self._out = out
 
     @property
     def last(self) -> NDArray[np.uint16]:
-        """The counts of the last :meth:`counts` call."""
+        """The counts of the last conversion."""
         return self._out
 
     def to_position(self, counts: NDArray[np.integer]) -> NDArray[np.float64]:

@@ -93,6 +93,8 @@ def register(subparsers: Any) -> None:
         help="pty mode: simulated seconds per wall second (default 1)",
     )
     p.set_defaults(func=_run)
+    from hil.pil.commands import register as register_pil  # `exo pil`, hil/pil/commands.py
+    register_pil(subparsers)
 
 
 def _default_design(tmp: Path) -> Path:
@@ -221,6 +223,12 @@ def _print_summary(report: dict[str, Any], files: list[Path]) -> None:
             f"force {comp['max_force_dev_n']:.3e} N; worst ratio {comp['ratio']:.3f}",
             file=out,
         )
+    rep = report.get("replay")
+    if rep:
+        print(f"  firmware arithmetic vs float on the same ADC readings: x_hat "
+              f"{rep['max_xhat_pos_m']:.2e} m (bound {rep['bound_xhat_pos_m']:.2e}), "
+              f"u {rep['max_u_n']:.2e} N (bound {rep['bound_u_n']:.2e}), PWM "
+              f"{rep['max_force_n']:.2e} N (bound {rep['bound_force_n']:.2e})", file=out)
     if "p_norm_max" in report:
         print(
             f"  max ||p(t)||_2 = {report['p_norm_max']:.4g}, mu rho = "
@@ -234,6 +242,8 @@ def _print_summary(report: dict[str, Any], files: list[Path]) -> None:
             else f"not applicable ({check['why']})"
         )
         print(f"  check {name}: {state}", file=out)
+    for note in report.get("notes", []):
+        print(f"  note: {note}", file=out)
     if report.get("first_safe_tick") is not None:
         print(
             f"  safe state (enable low) first at tick {report['first_safe_tick']}, "

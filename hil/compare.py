@@ -43,11 +43,13 @@ from hil.lockstep import SilTrace
 __all__ = [
     "Deviation",
     "ErrorBudget",
+    "Replay",
     "deviation",
     "deviation_bound",
     "error_budget",
     "linear_amplitude",
     "reference",
+    "replay",
 ]
 
 Array = NDArray[np.float64]
@@ -77,6 +79,17 @@ def _gains(design: SilDesign) -> AlphaBeta:
         bandwidth_hz=float(design.raw["config"]["firmware"]["estimator_bandwidth_hz"]),
         pole=float(np.sqrt(1.0 - a)),
     )
+
+
+def _const_value(c: Any) -> float:
+    """An estimator constant of ``FixedFormat`` as a float: a mantissa at ``EST_Q``, or an
+    older (mantissa, shift) pair."""
+    if isinstance(c, tuple):
+        m, q = c
+        return m / 2.0**q
+    from firmware.quantise import EST_Q
+
+    return int(c) / 2.0**EST_Q
 
 
 def reference(
@@ -147,9 +160,8 @@ def error_budget(design: SilDesign, fmt: Any, ref: SampledTrace) -> ErrorBudget:
     )
     rmax = 2 * float(np.max(np.abs(innov))) + 2 * eta
 
-    def const_err(pair: tuple[int, int], true: float) -> float:
-        m, q = pair
-        return abs(m / 2.0**q - true)
+    def const_err(c: Any, true: float) -> float:
+        return abs(_const_value(c) - true)
 
     tsv_true = Ts * fmt.vel_lsb / fmt.pos_lsb
     b_true = float(est["beta"]) * fmt.pos_lsb / (Ts * fmt.vel_lsb)
@@ -253,4 +265,106 @@ def deviation(sil: SilTrace, ref: SampledTrace, bound: Array) -> Deviation:
         bound_velocity_m_s=float(bound[n_m:].max()),
         ratio=float(np.max(per_state / bound)),
         saturated=sat,
+    )
+
+
+@dataclass(frozen=True)
+class Replay:
+    """The firmware's arithmetic against float arithmetic on the same measurements.
+
+    The designer's estimator and gain, in float, are run on the positions the firmware really
+    measured (the SIL's ADC counts); the firmware's estimate, command and duty must then agree
+    to within fixed-point rounding, tick by tick.  Unlike the closed-loop comparison this has
+    no feedback to amplify differences, so its bounds are tight.
+    """
+
+    max_xhat_pos_m: float
+    max_xhat_vel_m_s: float
+    max_u_n: float
+    max_force_n: float
+    bound_xhat_pos_m: float
+    bound_xhat_vel_m_s: float
+    bound_u_n: float
+    bound_force_n: float
+    ticks: int
+
+    @property
+    def ok(self) -> bool:
+        return (
+            self.max_xhat_pos_m <= self.bound_xhat_pos_m
+            and self.max_xhat_vel_m_s <= self.bound_xhat_vel_m_s
+            and self.max_u_n <= self.bound_u_n
+            and self.max_force_n <= self.bound_force_n
+        )
+
+
+def replay(design: SilDesign, sil: SilTrace, fmt: Any, n_ticks: int) -> Replay:
+    """Check the firmware's estimate, command and PWM on ``n_ticks`` fault-free ticks.
+
+    Bounds: the estimator's per-update rounding (:func:`error_budget`'s two LSB of each state
+    and the constants' error) accumulated through the estimator's own error dynamics (an l1
+    sum, like :func:`deviation_bound`); the command's |K_q - K| |x_hat| + |K| (estimate
+    bound) + half a force LSB; the PWM's one duty count (truncation) of kf * supply / TOP.
+    """
+    n = min(n_ticks, sil.x.shape[0])
+    n_m = design.n_mass
+    gains = _gains(design)
+    est = design.raw["estimator"]
+    Ts = design.Ts
+    cal = design.adc
+    counts = sil.adc[:n][:, list(cal.channels)].astype(float)
+    y = (counts - cal.zero_count) * cal.metres_per_count
+    xh = np.zeros((n, n_m))
+    vh = np.zeros((n, n_m))
+    x, v = y[0].copy(), np.zeros(n_m)  # the firmware primes with x_hat = y, v_hat = 0
+    xh[0], vh[0] = x, v
+    for k in range(1, n):
+        pred = x + Ts * v
+        r = y[k] - pred
+        x, v = pred + gains.alpha * r, v + (gains.beta / Ts) * r
+        xh[k], vh[k] = x, v
+    fw = sil.x_hat_si()[:n]
+    K = design.Ks[0]
+    u_float = np.clip(-np.hstack([xh, vh]) @ K.T, -design.max_force, design.max_force)
+    u_fw = sil.u_si()[:n]
+    # estimator rounding, accumulated through the error dynamics of one sensor's filter
+    a, b = gains.alpha, gains.beta
+    Fe = np.array([[(1 - a), (1 - a) * Ts], [-(b / Ts), (1 - b)]])
+    tsv_true = Ts * fmt.vel_lsb / fmt.pos_lsb
+    d_tsv = abs(_const_value(fmt.est_tsv) - tsv_true)
+    d_a = abs(_const_value(fmt.est_a) - a)
+    b_true = float(est["beta"]) * fmt.pos_lsb / (Ts * fmt.vel_lsb)
+    d_b = abs(_const_value(fmt.est_b) - b_true)
+    vmax = float(np.max(np.abs(fw[:, n_m:]))) + fmt.vel_lsb
+    r_fw = np.max(np.abs(y[1:] - (fw[:-1, :n_m] + Ts * fw[:-1, n_m:]))) if n > 1 else 0.0
+    xi = np.array(
+        [
+            2 * fmt.pos_lsb + d_tsv * vmax / fmt.vel_lsb * fmt.pos_lsb + d_a * (r_fw + fmt.pos_lsb),
+            2 * fmt.vel_lsb + d_b * (r_fw + fmt.pos_lsb) / fmt.pos_lsb * fmt.vel_lsb,
+        ]
+    )
+    S, M = np.zeros(2), np.eye(2)
+    for _ in range(n):
+        S += np.abs(M) @ xi
+        M = Fe @ M
+        if np.abs(M).max() < 1e-18:
+            break
+    dK = np.abs(fmt.K_from_int(0) - K)
+    est_bound = np.concatenate([np.full(n_m, S[0]), np.full(n_m, S[1])])
+    u_bound = float(np.max(np.abs(fw) @ dK.T + np.abs(K) @ est_bound) + 0.5 * fmt.force_lsb) * (
+        1 + 1e-9
+    )
+    pwm = design.force_per_volt * design.supply_voltage / fmt.pwm_top
+    running = sil.enable[:n] == 1
+    f_dev = np.abs(sil.force[:n] - u_fw)[running]
+    return Replay(
+        max_xhat_pos_m=float(np.max(np.abs(fw[:, :n_m] - xh))),
+        max_xhat_vel_m_s=float(np.max(np.abs(fw[:, n_m:] - vh))),
+        max_u_n=float(np.max(np.abs(u_fw - u_float)[running])) if running.any() else 0.0,
+        max_force_n=float(f_dev.max()) if f_dev.size else 0.0,
+        bound_xhat_pos_m=float(S[0]),
+        bound_xhat_vel_m_s=float(S[1]),
+        bound_u_n=u_bound,
+        bound_force_n=pwm * (1 + 1e-6),
+        ticks=n,
     )

@@ -1,6 +1,9 @@
 """Faults the harness injects, at a given control tick, the way they happen on the bench.
 
-* ``stuck``: an ADC channel keeps reading its last value (a sensor wire held by a short),
+* ``stuck``: an ADC channel keeps reading its last value (a frozen sensor).  Inside the
+  valid window this is indistinguishable, at one tick, from a mass at rest: the firmware's
+  range check cannot see it, and no firmware can within one control period;
+* ``stuck_high``: an ADC channel stuck at the rail, 1023 (sensor output shorted to AREF);
 * ``out_of_range``: an ADC channel reads ``count`` (default 0, below the valid window:
   an open sensor),
 * ``heartbeat_loss``: the harness stops sending host heartbeats (the host died),
@@ -22,17 +25,21 @@ from hil.errors import DesignFileError
 
 __all__ = ["FAULT_BITS", "FAULT_KINDS", "Fault", "parse_fault"]
 
-FaultKind = Literal["stuck", "out_of_range", "heartbeat_loss", "table_corruption", "watchdog"]
+FaultKind = Literal[
+    "stuck", "stuck_high", "out_of_range", "heartbeat_loss", "table_corruption", "watchdog"
+]
 FAULT_KINDS: tuple[str, ...] = (
     "stuck",
+    "stuck_high",
     "out_of_range",
     "heartbeat_loss",
     "table_corruption",
     "watchdog",
 )
 # the protocol's fault bit (firmware/protocol/protocol.toml [faults]) each kind must latch
+# (``stuck`` inside the window latches none: see above)
 FAULT_BITS: dict[str, str] = {
-    "stuck": "sensor_range",
+    "stuck_high": "sensor_range",
     "out_of_range": "sensor_range",
     "heartbeat_loss": "heartbeat_lost",
     "table_corruption": "table_crc",
@@ -82,8 +89,9 @@ def parse_fault(text: str, rate_hz: int) -> Fault:
     if seconds < 0:
         raise DesignFileError(f"--fault {text!r}: the time must be >= 0 s")
     tick = round(seconds * rate_hz)
-    if kind in ("stuck", "out_of_range"):
+    if kind in ("stuck", "stuck_high", "out_of_range"):
         if not 0 <= value < 16:
             raise DesignFileError(f"--fault {text!r}: the ADC channel must be 0..15")
-        return Fault(kind=kind, tick=tick, channel=value)  # type: ignore[arg-type]
+        count = 1023 if kind == "stuck_high" else 0
+        return Fault(kind=kind, tick=tick, channel=value, count=count)  # type: ignore[arg-type]
     return Fault(kind=kind, tick=tick, byte_index=value)  # type: ignore[arg-type]

@@ -167,6 +167,7 @@ class Lockstep:
         self.k = 0
         self.frames: list[tuple[int, Frame]] = []
         self.uart_bytes = 0
+        self.uart_log: list[bytes] = []  # every byte the firmware sent, in order
         self.scales: dict[str, float] = {}
 
     # ------------------------------------------------------------------ host side
@@ -179,6 +180,7 @@ class Lockstep:
     def _take_uart(self, tick: int) -> bytes:
         data = self.fw.uart_read()
         if data:
+            self.uart_log.append(data)
             self.uart_bytes += len(data)
             for frame in self.decoder.feed(data):
                 self.frames.append((tick, frame))
@@ -193,6 +195,9 @@ class Lockstep:
     def boot(self) -> bytes:
         """Power the board on with the plant at rest; return what it sent at boot."""
         self._allocate()
+        self._scaled = isinstance(self.plant, Plant)
+        if self._scaled:
+            self.plant.set_output_map(*self.adc.scaled_map(self.design.n_x))
         self.plant.reset()
         self.k = 0
         self.fw.reset(RESET_POWER_ON)
@@ -210,6 +215,8 @@ class Lockstep:
                 self.adc.hold(f.channel)
             elif f.kind == "out_of_range":
                 self.adc.hold(f.channel, f.count)
+            elif f.kind == "stuck_high":
+                self.adc.hold(f.channel, 1023)
             elif f.kind == "heartbeat_loss":
                 self._hb_alive = False
             elif f.kind == "table_corruption":
@@ -219,12 +226,23 @@ class Lockstep:
                 self.fw.reset(RESET_WATCHDOG)
 
     def step(self, host_rx: bytes = b"") -> bytes:
-        """Run tick k: faults, ADC, host bytes, firmware tick, outputs, plant; return UART out."""
+        """Run tick k: faults, ADC, host bytes, firmware tick, outputs, plant; return UART out.
+
+        The hot path of every run.  The firmware writes its outputs and state straight into
+        row k of the trace arrays (their addresses are passed to the C API), so a tick costs
+        a handful of C calls and small vector operations, with no allocation.
+        """
         k = self.k
+        if k >= self.n_ticks:
+            raise SilCheckError(f"the run has {self.n_ticks} ticks; tick {k} is past its end")
         if k in self._faults:
             self._inject(self._faults[k])
         fw, plant = self.fw, self.plant
-        fw.set_adc(self.adc.counts(plant.x[: self.design.n_mass]))
+        if self._scaled:
+            self.adc.convert_scaled(plant.y, self._adc[k])
+        else:  # a plant of another kind (e.g. PIL's timed plant) gives only its state
+            self.adc.counts_into(plant.x[: self.design.n_mass], self._adc[k])
+        fw.c_set_adc(self._a_adc + k * self._s_adc)
         rx = host_rx
         if k == 0 and self.scenario.start:
             rx = self.host_frame("start") + rx
@@ -232,20 +250,30 @@ class Lockstep:
             rx += self.host_frame("heartbeat")
         if rx:
             fw.uart_write(rx)
-        fw.tick()
-        enable = fw.read_outputs()
-        self._force = self.act.force(fw.duty, fw.direction, enable)
-        self._enable = enable
-        state = fw.read_state()
-        period = int(state.period[0])
+        fw.c_tick()
+        fw.c_get_outputs(
+            self._a_duty + k * self._s_duty, self._a_dir + k * self._s_dir, self._a_en + k
+        )
+        fw.c_get_state(
+            self._a_xh + k * self._s_xh,
+            self._a_u + k * self._s_u,
+            self._a_fault + 2 * k,
+            self._a_per + k,
+            self._a_flags + k,
+        )
+        self._us[k] = fw.c_micros()
+        force = self._F[k]
+        if self._en[k]:
+            self.act.force_into(self._duty[k], self._dir[k], force)
+        period = self._per[k]
         if period != self._period and period < len(self.design.gammas):
-            self._period = period
+            self._period = int(period)
             plant.set_disturbance(
-                self.design.disturbance_amplitude * self.design.disturbance_mask(period)
+                self.design.disturbance_amplitude * self.design.disturbance_mask(self._period)
             )
         out = self._take_uart(k)
-        self._record(k)
-        plant.step(self._force)
+        self._x[k] = plant.x
+        plant.step(force)
         self.k = k + 1
         return out
 
@@ -264,23 +292,11 @@ class Lockstep:
         self._flags = np.zeros(n, dtype=np.uint8)
         self._fault = np.zeros(n, dtype=np.uint16)
         self._us = np.zeros(n, dtype=np.uint32)
-
-    def _record(self, k: int) -> None:
-        if k >= self.n_ticks:
-            return
-        fw, s = self.fw, self.fw.state
-        self._x[k] = self.plant.x
-        self._adc[k] = self.adc.last
-        self._xh[k] = s.x_hat
-        self._u[k] = s.u
-        self._F[k] = self._force
-        self._duty[k] = fw.duty
-        self._dir[k] = fw.direction
-        self._en[k] = self._enable
-        self._per[k] = s.period[0]
-        self._flags[k] = s.flags[0]
-        self._fault[k] = s.fault[0]
-        self._us[k] = fw.micros()
+        # base addresses and row strides, for the C API to write rows in place
+        for name in ("adc", "xh", "u", "duty", "dir", "en", "per", "flags", "fault"):
+            arr = getattr(self, f"_{name}")
+            setattr(self, f"_a_{name}", arr.ctypes.data)
+            setattr(self, f"_s_{name}", arr.strides[0])
 
     def run(self) -> SilTrace:
         """Boot, run the whole scenario, return the trace."""

@@ -137,8 +137,9 @@ class Plant:
     Notes
     -----
     :meth:`step` is the hot path of the lockstep loop: it performs one matrix-vector product
-    of the stacked [Ad, Bud, Gc w, Gs w] with a preallocated [x, F, cos, sin] and no
-    allocation.  The time is recomputed as ``k * Ts`` so that it never drifts.
+    of the stacked [Ad, Bud, Gc w, Gs w, 0] (and the output rows) with a preallocated
+    [x, F, cos, sin, 1] and no allocation.  The time is recomputed as ``k * Ts`` so that it
+    never drifts.
     """
 
     def __init__(
@@ -157,13 +158,28 @@ class Plant:
         self.m = self.disc.Bud.shape[1]
         self.q = self.disc.Gc.shape[1]
         self.mode: DisturbanceMode = disturbance
-        self._rows = np.zeros((self.n, self.n + self.m + 2))
-        self._rows[:, : self.n] = self.disc.Ad
-        self._rows[:, self.n : self.n + self.m] = self.disc.Bud
-        self._z = np.zeros(self.n + self.m + 2)
-        self._next = np.zeros(self.n)
+        n, m = self.n, self.m
+        self._base = np.zeros((n, n + m + 3))  # [Ad, Bud, Gc w, Gs w, 0]
+        self._base[:, :n] = self.disc.Ad
+        self._base[:, n : n + m] = self.disc.Bud
+        self._z = np.zeros(n + m + 3)  # [x, F, cos, sin, 1]
+        self._z[-1] = 1.0
+        self._Cy = np.zeros((0, n))
+        self._c0 = np.zeros(0)
         self.k = 0
-        self.set_disturbance(np.zeros(self.q))
+        self.weights = np.zeros(self.q)
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        n, m = self.n, self.m
+        self._base[:, n + m] = self.disc.Gc @ self.weights
+        self._base[:, n + m + 1] = self.disc.Gs @ self.weights
+        out = self._Cy @ self._base
+        out[:, -1] += self._c0
+        self._rows = np.vstack([self._base, out])
+        self._next = np.zeros(self._rows.shape[0])
+        self._next[: self.n] = self._z[: self.n]
+        self._next[self.n :] = self._Cy @ self._z[: self.n] + self._c0
 
     @property
     def Ts(self) -> float:
@@ -179,24 +195,45 @@ class Plant:
         """The current state (a view; copy it to keep it)."""
         return self._z[: self.n]
 
+    @property
+    def y(self) -> Array:
+        """The output map of the current state, Cy x + c0 (a view; see :meth:`set_output_map`)."""
+        return self._next[self.n :]
+
+    def set_output_map(self, Cy: Array, c0: Array) -> None:
+        """Have every step also compute y = Cy x + c0 of the new state, in the same product.
+
+        The ADC model uses it for the scaled positions x_p / metres_per_count + offset, which
+        saves the per-tick vector operations of computing them separately.
+        """
+        Cy = np.atleast_2d(np.asarray(Cy, dtype=float))
+        c0 = np.asarray(c0, dtype=float).reshape(-1)
+        if Cy.shape[1] != self.n or c0.shape != (Cy.shape[0],):
+            raise DesignFileError(
+                f"output map needs Cy with {self.n} columns and one offset per row, "
+                f"got {Cy.shape} and {c0.shape}"
+            )
+        self._Cy, self._c0 = Cy, c0
+        self._rebuild()
+
     def reset(self, x0: Array | None = None) -> None:
         """Back to t = 0 at state ``x0`` (zero when omitted)."""
-        self._z[:] = 0.0
+        self._z[: self.n] = 0.0
         if x0 is not None:
             x0 = np.asarray(x0, dtype=float)
             if x0.shape != (self.n,):
                 raise DesignFileError(f"x0 needs {self.n} entries, got shape {x0.shape}")
             self._z[: self.n] = x0
         self.k = 0
+        self._rebuild()
 
     def set_disturbance(self, weights: Array) -> None:
         """Set the per-channel disturbance weight w (amplitude times the channel mask)."""
         w = np.asarray(weights, dtype=float)
         if w.shape != (self.q,):
             raise DesignFileError(f"disturbance weights need {self.q} entries, got {w.shape}")
-        self._rows[:, self.n + self.m] = self.disc.Gc @ w
-        self._rows[:, self.n + self.m + 1] = self.disc.Gs @ w
         self.weights = w.copy()
+        self._rebuild()
 
     def disturbance_at(self, t: float) -> Array:
         """d(t) per channel, as the plant integrates it."""
@@ -211,6 +248,6 @@ class Plant:
         z[n + m] = math.cos(phase)
         z[n + m + 1] = math.sin(phase)
         np.dot(self._rows, z, out=self._next)
-        z[:n] = self._next
+        z[:n] = self._next[:n]
         self.k += 1
         return z[:n]

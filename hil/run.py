@@ -26,6 +26,7 @@ from hil.compare import (
     error_budget,
     linear_amplitude,
     reference,
+    replay,
 )
 from hil.design_file import SilDesign, load_design
 from hil.errors import DesignFileError
@@ -162,6 +163,9 @@ def _check(
     fault_ticks = [f.tick for f in options.faults]
     # the reference knows neither faults nor a second period: compare before either
     horizon = min([n, *fault_ticks])
+    own_fault = _first(trace.fault != 0)  # the firmware faulted by itself (e.g. range)
+    if own_fault is not None:
+        horizon = min(horizon, own_fault)
     if len(design.schedule_order) > 1:
         horizon = min(horizon, round(design.schedule_dwell_s[0] * design.control_rate_hz))
     report: dict[str, Any] = {
@@ -200,6 +204,9 @@ def _check(
             **dataclasses.asdict(dev),
             "error_budget": budget.parts,
         }
+        rep = replay(design, trace, build.fmt, horizon)
+        report["replay"] = dataclasses.asdict(rep)
+        checks["firmware_arithmetic_within_rounding"] = {"applies": True, "ok": rep.ok}
         if dev.saturated:
             checks["deviation_within_bound"] = {
                 "applies": False,
@@ -219,6 +226,20 @@ def _check(
             "applies": False,
             "why": "the design certifies no mu" if mu <= 0 else "faults were injected",
         }
+    notes = []
+    if dev is not None and dev.saturated:
+        notes.append(
+            f"the disturbance amplitude {amplitude:.4g} N drives an ESA to its force range "
+            f"{design.max_force:.4g} N (force-voltage map at {design.supply_voltage:g} V): the "
+            "loop is not the linear loop the design certifies; `--amplitude linear` runs the "
+            f"largest amplitude that stays linear, halved ({linear_amplitude(design, n):.4g} N)"
+        )
+    if own_fault is not None:
+        notes.append(
+            f"the firmware latched fault 0x{int(trace.fault[own_fault]):04x} at tick {own_fault} "
+            f"by itself and went to the safe state; the comparisons stop there"
+        )
+    report["notes"] = notes
     report["checks"] = checks
     report["checks_passed"] = all(c["ok"] for c in checks.values() if c["applies"])
     report["_ref"], report["_dev"] = ref, dev

@@ -25,22 +25,21 @@ __all__ = ["RESET_POWER_ON", "RESET_WATCHDOG", "SilFirmware", "SilState"]
 RESET_POWER_ON = 1
 RESET_WATCHDOG = 8
 
-_u8p = ctypes.POINTER(ctypes.c_uint8)
-_u16p = ctypes.POINTER(ctypes.c_uint16)
-_i16p = ctypes.POINTER(ctypes.c_int16)
-
-# name: (restype, argtypes) — the contract of firmware/hal/sil/sil_api.h
+# name: (restype, argtypes) — the contract of firmware/hal/sil/sil_api.h.  Pointers are
+# passed as plain addresses (c_void_p), so the hot path can hand the library the address of
+# a row of a trace array and let it write there directly.
+_vp = ctypes.c_void_p
 _API: dict[str, tuple[object, list[object]]] = {
     "sil_reset": (None, [ctypes.c_uint8]),
-    "sil_set_adc": (None, [_u16p]),
+    "sil_set_adc": (None, [_vp]),
     "sil_tick": (None, []),
-    "sil_get_outputs": (None, [_i16p, _u8p, _u8p]),
+    "sil_get_outputs": (None, [_vp, _vp, _vp]),
     "sil_pwm_top": (ctypes.c_uint16, []),
-    "sil_uart_read": (ctypes.c_size_t, [_u8p, ctypes.c_size_t]),
-    "sil_uart_write": (None, [_u8p, ctypes.c_size_t]),
+    "sil_uart_read": (ctypes.c_size_t, [_vp, ctypes.c_size_t]),
+    "sil_uart_write": (None, [ctypes.c_char_p, ctypes.c_size_t]),
     "sil_micros": (ctypes.c_uint32, []),
     "sil_corrupt_table": (None, [ctypes.c_uint16]),
-    "sil_get_state": (None, [_i16p, _i16p, _u16p, _u8p, _u8p]),
+    "sil_get_state": (None, [_vp, _vp, _vp, _vp, _vp]),
 }
 
 
@@ -101,26 +100,34 @@ class SilFirmware:
         self._enable = ctypes.c_uint8(0)
         self.state = SilState(n_x, n_u)
         self._adc = np.zeros(16, dtype=np.uint16)
-        self._rx = np.zeros(4096, dtype=np.uint8)
+        self._rx_size = 4096
+        self._rx = (ctypes.c_uint8 * self._rx_size)()
         # bound C entry points and argument pointers of the hot path
         self._tick = self._lib.sil_tick
         self._set_adc = self._lib.sil_set_adc
         self._get_outputs = self._lib.sil_get_outputs
         self._get_state = self._lib.sil_get_state
         self._uart_read = self._lib.sil_uart_read
-        self._p_adc = self._adc.ctypes.data_as(_u16p)
-        self._p_duty = self.duty.ctypes.data_as(_i16p)
-        self._p_dir = self.direction.ctypes.data_as(_u8p)
-        self._p_en = ctypes.byref(self._enable)
+        self._p_adc = self._adc.ctypes.data
+        self._p_duty = self.duty.ctypes.data
+        self._p_dir = self.direction.ctypes.data
+        self._p_en = ctypes.addressof(self._enable)
         s = self.state
         self._p_state = (
-            s.x_hat.ctypes.data_as(_i16p),
-            s.u.ctypes.data_as(_i16p),
-            s.fault.ctypes.data_as(_u16p),
-            s.period.ctypes.data_as(_u8p),
-            s.flags.ctypes.data_as(_u8p),
+            s.x_hat.ctypes.data,
+            s.u.ctypes.data,
+            s.fault.ctypes.data,
+            s.period.ctypes.data,
+            s.flags.ctypes.data,
         )
-        self._p_rx = self._rx.ctypes.data_as(_u8p)
+        self._rx_addr = ctypes.addressof(self._rx)
+        self._p_rx = self._rx_addr
+        #: the raw entry points, for a caller that passes its own addresses
+        self.c_set_adc = self._set_adc
+        self.c_tick = self._tick
+        self.c_get_outputs = self._get_outputs
+        self.c_get_state = self._get_state
+        self.c_micros = self._lib.sil_micros
 
     def close(self) -> None:
         """Forget the private copy (the image stays mapped until the process exits)."""
@@ -151,19 +158,19 @@ class SilFirmware:
 
     def uart_read(self) -> bytes:
         """Every byte the firmware transmitted since the last call."""
-        chunks = []
-        while True:
-            n = int(self._uart_read(self._p_rx, self._rx.shape[0]))
-            if n:
-                chunks.append(self._rx[:n].tobytes())
-            if n < self._rx.shape[0]:
-                return b"".join(chunks)
+        n = self._uart_read(self._p_rx, self._rx_size)
+        if n < self._rx_size:
+            return ctypes.string_at(self._rx_addr, n) if n else b""
+        chunks = [ctypes.string_at(self._rx_addr, n)]
+        while n == self._rx_size:
+            n = self._uart_read(self._p_rx, self._rx_size)
+            chunks.append(ctypes.string_at(self._rx_addr, n))
+        return b"".join(chunks)
 
     def uart_write(self, data: bytes) -> None:
         """Bytes arriving on the firmware's RX line."""
         if data:
-            buf = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
-            self._lib.sil_uart_write(buf, len(data))
+            self._lib.sil_uart_write(bytes(data), len(data))
 
     def micros(self) -> int:
         """The firmware's clock, us."""

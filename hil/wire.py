@@ -49,18 +49,33 @@ def cobs_encode(data: bytes) -> bytes:
 
 
 def cobs_decode(data: bytes) -> bytes | None:
-    """Decode one COBS block (without its zero); None when the codes do not fit."""
-    out = bytearray()
-    i, n = 0, len(data)
+    """Decode one COBS block (without its zero); None when the codes do not fit.
+
+    Every code byte but the first becomes the zero it stands for, in place, so the loop runs
+    once per code with no slicing; a 255 code (a zero-free run of 254, which stands for no
+    zero) is removed afterwards.
+    """
+    n = len(data)
+    out = bytearray(data)
+    i = 0
+    prev = 0
+    drop = []
     while i < n:
-        code = data[i]
-        end = i + code
-        if code == 0 or end > n:
+        code = out[i]
+        if code == 0:
             return None
-        out += data[i + 1 : end]
-        i = end
-        if code != 255 and i < n:
-            out.append(0)
+        if i:
+            if prev == 255:
+                drop.append(i)
+            else:
+                out[i] = 0
+        prev = code
+        i += code
+    if i != n:
+        return None
+    for j in reversed(drop):
+        del out[j]
+    del out[0]
     return bytes(out)
 
 

@@ -122,12 +122,16 @@ class CanReassembler:
                 return None
             self._partial[can_id] = part
         else:
-            if part is None or part.counter != counter or part.next_index != index:
-                if part is not None:
-                    self.counters.segment += 1
-                    del self._partial[can_id]
+            if part is not None and (part.counter != counter or part.next_index != index):
+                self.counters.segment += 1  # the message in progress is broken
+                del self._partial[can_id]
+                if part.counter == counter:  # same message: its remaining segments are orphans
+                    self._orphan[can_id] = counter
+                    return None
+                part = None  # a later message whose segment 0 was lost as well
+            if part is None:
                 # a run of orphan segments of one message counts once
-                elif self._orphan.get(can_id) != counter:
+                if self._orphan.get(can_id) != counter:
                     self.counters.segment += 1
                 self._orphan[can_id] = counter
                 return None

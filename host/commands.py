@@ -117,15 +117,19 @@ def _run(args: argparse.Namespace) -> int:
         reply_timeout=args.reply_timeout, view_interval=0.25 if tty else args.status_interval
     )
     daemon = Daemon(transport, _socket(args), args.log, make_view(sys.stdout), options, spec)
+    daemon.open()  # user errors (port, socket, log) raise here, before any signal handling
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: Any) -> None:
         stop.set()
 
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGHUP, _on_signal)
-    daemon.serve(stop)
+    signals = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+    previous = {s: signal.signal(s, _on_signal) for s in signals}
+    try:
+        daemon.run_opened(stop)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return 0
 
 

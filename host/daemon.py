@@ -230,9 +230,13 @@ class Daemon:
 
     def serve(self, stop: threading.Event | None = None) -> int:
         """Open, run the loop in this thread until ``stop`` is set, close; returns 0."""
+        self.open()
+        return self.run_opened(stop)
+
+    def run_opened(self, stop: threading.Event | None = None) -> int:
+        """Run the loop of an already opened daemon until ``stop`` is set, then close."""
         if stop is not None:
             self._stop = stop
-        self.open()
         self._serve_loop()
         return 0
 

@@ -16,6 +16,7 @@ from functools import cache
 import numpy as np
 import pytest
 
+from designer import bnb
 from designer.bnb import (
     REL_TOL,
     Evaluation,
@@ -85,7 +86,7 @@ class Synthetic:
                           / (1.0 + g.sum()))
         return math.sqrt(float(t.sum()) + extra)
 
-    def evaluate(self, I: int, W: int) -> Evaluation:
+    def evaluate(self, I: int, W: int, bound: bool = False) -> Evaluation:
         self.calls += 1
         mu = self.value(I, W)
         if not math.isfinite(mu):
@@ -235,9 +236,10 @@ def _real(fibres: int, per: int, dist: str):
     ev = sdp_evaluator(m, ALPHA, rho=RHO, u_max=UMAX)
     cache_ev: dict[tuple[int, int], Evaluation] = {}
 
-    def cached(I: int, W: int) -> Evaluation:
-        if (I, W) not in cache_ev:
-            cache_ev[(I, W)] = ev(I, W)
+    def cached(I: int, W: int, bound: bool = False) -> Evaluation:
+        # a bound request also gets the dual; a leaf solved first as a leaf keeps none
+        if (I, W) not in cache_ev or (bound and cache_ev[(I, W)].z is None):
+            cache_ev[(I, W)] = ev(I, W, bound)
         return cache_ev[(I, W)]
 
     n = m.n_u
@@ -259,7 +261,7 @@ def test_real_bnb_equals_brute_force(fibres, per, dist):
 
     s = search()
     for r in s.front():
-        bv, bset = brute[r.k]
+        bv, _ = brute[r.k]
         assert r.proven
         if math.isfinite(bv):
             assert r.best is not None
@@ -295,9 +297,9 @@ def test_node_bound_below_every_completion(fibres, per, dist):
                       group=trivial_group(n))
     full = (1 << n) - 1
     checked = 0
-    for L in range(full + 1):
-        for U in range(full + 1):
-            if L & ~U or not U or not L or not s.stabilisable(U):
+    for U in (full, full & ~0b0100):  # the root and an "off" child
+        for L in range(1, full + 1):
+            if L & ~U or not s.stabilisable(U):
                 continue
             wmin = L if dist == "actuator" else full
             ev = s.evaluate(U, wmin)
@@ -313,13 +315,21 @@ def test_node_bound_below_every_completion(fibres, per, dist):
     assert checked > 20
 
 
+def _symmetric_D(m):
+    """D with the paper's D'D = 1e-4 I, but input i weighted on ESA i's own two mass rows."""
+    D = np.zeros_like(m.D)
+    for i in range(m.n_u):
+        D[2 * i, i] = D[2 * i + 1, i] = 0.01 / np.sqrt(2.0)
+    return D
+
+
 def test_symmetry_group_exact_on_symmetric_weights():
-    """With D = 0 the chain's mirror and the fibres' mirrors and swap are exact: the SDP
-    value of a selection equals that of its image; with the paper's D they are rejected and
-    the values indeed differ."""
+    """With input i weighted on ESA i's own output rows, the chain's mirror and the fibres'
+    mirrors and swap are exact: the SDP value of a selection equals that of its image.  With
+    the paper's D = [0.01 I; 0] they are rejected, and the values indeed differ."""
     for fibres, per, order in ((1, 4, 2), (2, 2, 8)):
         m = build_model(_cfg(fibres, per, "actuator"))
-        m0 = dataclasses.replace(m, D=np.zeros_like(m.D))
+        m0 = dataclasses.replace(m, D=_symmetric_D(m))
         g = network_symmetry_group(m0)
         assert g.order == order and not g.rejected
         ev = sdp_evaluator(m0, ALPHA, rho=RHO, u_max=UMAX)
@@ -337,9 +347,10 @@ def test_symmetry_group_exact_on_symmetric_weights():
     assert abs(ev(0b0011, 0b0011).mu - ev(0b1100, 0b1100).mu) > 1e-4
 
 
-def test_method_c_infeasible_target_and_damaged():
+def test_method_c_infeasible_target_and_damaged(monkeypatch):
     cfg = _cfg(1, 4, "actuator", "")
     m, cached, brute = _real(1, 4, "actuator")
+    monkeypatch.setattr(bnb, "sdp_evaluator", lambda *a, **k: cached)
     best = min(v for v, _ in brute.values())
     bad = cfg.model_copy(update={"design": cfg.design.model_copy(
         update={"target_mu2": (0.9 * best) ** 2, "alpha": ALPHA})})

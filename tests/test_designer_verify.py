@@ -181,6 +181,21 @@ def test_sampled_loop_settles_where_the_continuous_loop_does() -> None:
     np.testing.assert_allclose(tr.vhat[-1], 0, atol=1e-6)
 
 
+def test_adc_quantisation_is_the_converters() -> None:
+    """counts = floor(zero + x / q + 1/2) clipped to 0..1023, read back as (counts - zero) q."""
+    gains = alpha_beta_gains(25.0, 500.0)
+    adc = CFG.firmware.adc
+    tr = simulate_sampled(MODEL, K_PAIR, _gamma(PAIR), gains, t_end=2.0, amplitude=1.0,
+                          omega=0.1, force_limit=None, adc=adc)
+    q, z = adc.metres_per_count, adc.zero_count
+    counts = (tr.y - tr.x[:, :16]) / q
+    read = tr.y / q + z  # the counts the firmware saw: integers, zero sits at a half count
+    np.testing.assert_allclose(read, np.round(read), atol=1e-6)
+    inside = np.abs(tr.x[:, :16]) < (1023 - z) * q
+    assert np.all(np.abs(counts[inside]) <= 0.5 + 1e-9)
+    assert np.any(tr.y != tr.x[:, :16])
+
+
 def test_discretise_is_zoh() -> None:
     Ad, Bd = discretise(MODEL.A, MODEL.Bu, 0.002)
     np.testing.assert_allclose(Ad, sla.expm(MODEL.A * 0.002), atol=1e-14)

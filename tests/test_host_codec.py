@@ -148,7 +148,6 @@ def _raw(version: int, type_id: int, seq: int, payload: bytes) -> bytes:
 def test_100k_corrupted_frames_no_false_frame_counters_right():
     """>= 100,000 corrupted frames mixed with clean ones: every clean frame and nothing else."""
     rng = random.Random(20261213)
-    enc = FrameEncoder("device_to_host", SPEC, DIMS)
     tel_layout = SPEC.by_name("telemetry").layout(DIMS)
     payloads = [tel_layout.pack(sample_fields("telemetry", k=k)) for k in range(64)]
     n_frames = 210_000
@@ -193,12 +192,15 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
         else:  # random damage on the wire: flips, drop, insert, truncate, garbage
             body = bytearray(cobs_encode(raw))
             if kind == 5:
-                for _ in range(rng.randint(1, 3)):
-                    body[rng.randrange(len(body))] ^= 1 << rng.randrange(8)
+                for bit in rng.sample(range(8 * len(body)), rng.randint(1, 3)):  # distinct bits
+                    body[bit >> 3] ^= 1 << (bit & 7)
             elif kind == 6:
                 del body[rng.randrange(len(body))]
             elif kind == 7:
-                body.insert(rng.randrange(len(body) + 1), rng.randrange(256))
+                # (a 0x00 added before or after the frame is a delimiter, not damage)
+                value = rng.randrange(256)
+                where = rng.randrange(1, len(body)) if value == 0 else rng.randrange(len(body) + 1)
+                body.insert(where, value)
             elif kind == 8:
                 body = body[: rng.randrange(len(body))]
             else:

@@ -120,3 +120,44 @@ def test_without_realtime_the_bootloader_times_out_before_avrdude_syncs(tmp_path
         )
     assert res.returncode != 0
     assert "timeout communicating with programmer" in res.stderr
+
+
+def test_exo_flash_then_exo_host_info_reads_the_design_hash_from_the_simulated_mega(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 6 item 4 end to end: the design's own firmware (the flashed build, without the
+    PIL section) goes through `exo flash --port PTY` and the boot loader, boots, and answers
+    `exo host info` with the design's hash."""
+    _require("avrdude")
+    import json
+
+    from designer.cli import main
+    from firmware.codegen import codegen
+    from firmware.testing import write_fixture
+
+    design = write_fixture(tmp_path / "design.json")
+    gen, build = tmp_path / "generated", tmp_path / "build"
+    codegen(design, gen)
+    subprocess.run(["make", "-s", "-C", str(Path(__file__).parents[1] / "firmware"), "avr",
+                    f"GENERATED_DIR={gen}", f"BUILD_DIR={build}"], check=True, timeout=300,
+                   stdin=subprocess.DEVNULL, capture_output=True)
+    hexfile = build / "avr" / "exo.hex"
+    want = json.loads(design.read_text())["hash"]
+
+    tty = tmp_path / "ttyMega"
+    args = ["--bootloader", str(find_bootloader()), "--reset-on-open", "--realtime",
+            "--pty-link", str(tty), "--seconds", "60"]
+    with Harness(build_harness(), args, tmp_path / "sim") as h:
+        h.wait_for_path(tty)
+        assert main(["flash", "--port", str(tty), "--hex", str(hexfile), "--timeout", "60"]) == 0
+        capsys.readouterr()
+        # Opening the port resets the board: 0.83 s of boot loader, then the firmware boots
+        # and sends its info frame.
+        assert main(["host", "info", "--port", str(tty), "--baud", "1000000", "--timeout", "8",
+                     "--json"]) == 0
+        fields = json.loads(capsys.readouterr().out)
+    rep = h.report()
+    assert rep["resets"] >= 2
+    got = fields["design_hash"]
+    got_hex = got if isinstance(got, str) else bytes(got).hex()
+    assert got_hex.lower() == want.lower()

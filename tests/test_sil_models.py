@@ -101,3 +101,24 @@ def test_force_voltage_map_with_mirrored_offset() -> None:
 def test_actuator_rejects_a_bad_top() -> None:
     with pytest.raises(DesignFileError, match="TOP"):
         ActuatorModel(top=0, supply_voltage=12.0, force_per_volt=0.0146, force_offset=-0.0088)
+
+
+def test_the_fast_scaled_conversion_equals_the_reference_quantiser() -> None:
+    from hil.plant import Plant
+
+    adc = AdcModel(CAL)
+    n_x = 32
+    A = -np.eye(n_x) * 0.1
+    plant = Plant(A, np.zeros((n_x, 1)), np.zeros((n_x, 1)), 0.002, 0.0)
+    plant.set_output_map(*adc.scaled_map(n_x))
+    rng = np.random.default_rng(9)
+    span = 600 * CAL.metres_per_count  # beyond the window, so both clip
+    fast = np.zeros(16, dtype=np.uint16)
+    slow = np.zeros(16, dtype=np.uint16)
+    for _ in range(300):
+        x0 = np.concatenate([rng.uniform(-span, span, 16), np.zeros(16)])
+        plant.reset(x0)
+        plant.step(np.zeros(1))  # y is computed by the step's product
+        adc.convert_scaled(plant.y, fast)
+        adc.counts_into(plant.x[:16], slow)
+        np.testing.assert_array_equal(fast, slow)

@@ -29,7 +29,7 @@ ADAPTERS: dict[str, ModuleType] = {
     "SCS": scs_cvxpy,
     "CVXOPT": cvxopt_conic,
 }
-AUTO = "CLARABEL"
+AUTO = "CVXOPT"
 
 
 def adapter(solver: str) -> ModuleType:

@@ -4,9 +4,12 @@ The designer's inner problem, for a fixed decay rate and a fixed selection, is t
 of designer-notes.md ("Formulation that worked"), already in scaled coordinates x = T z:
 
     maximise nu  s.t.  A P + P A' - B Y - Y' B' + alpha P + (nu / alpha) Bd Bd' <= 0,
-                       [P, (C P - D Y)'; C P - D Y, I] >= 0,
-                       [(u_max^2 / rho^2) P, Y'; Y, nu I] >= 0   (only when ``with_input``),
-                       P >= p_min_eig I.
+                       [P - p_min_eig I, (C P - D Y)'; C P - D Y, I] >= 0,
+                       [(u_max^2 / rho^2) P, Y'; Y, nu I] >= 0   (only when ``with_input``).
+
+The floor P >= p_min_eig I is folded into the output LMI (it implies P - p_min_eig I >= G'G
+>= 0): one PSD block fewer, and the output bound it gives is only stronger, by a relative
+p_min_eig, than the paper's.
 
 Adapters only turn this into their solver's form and back; they never judge the answer.
 The caller certifies every returned point from P and Y, whatever the status says, because

@@ -77,7 +77,7 @@ def conic_blocks(prob: LmiProblem) -> tuple[list[Array], list[Array], int, int]:
     dec[nP:nP + nY] = BY + BY.transpose(0, 2, 1)
     dec[-1] = -(Bd @ Bd.T) / al
 
-    # output: [P, (C P - D Y)'; C P - D Y, I] >= 0
+    # output with P's floor folded in: [P - p_min I, (C P - D Y)'; C P - D Y, I] >= 0
     mo = n + n_p
     out = np.zeros((nvar, mo, mo))
     CE = np.einsum("ij,kjl->kil", C, E)
@@ -89,13 +89,10 @@ def conic_blocks(prob: LmiProblem) -> tuple[list[Array], list[Array], int, int]:
     out[nP:nP + nY, n:, :n] = DY
     out[nP:nP + nY, :n, n:] = DY.transpose(0, 2, 1)
     out0 = np.zeros((mo, mo))
+    out0[:n, :n] = -prob.p_min_eig * np.eye(n)
     out0[n:, n:] = np.eye(n_p)
-
-    # P >= p_min I
-    pmin = np.zeros((nvar, n, n))
-    pmin[:nP] = E
-    F = [dec, out, pmin]
-    F0 = [np.zeros((n, n)), out0, -prob.p_min_eig * np.eye(n)]
+    F = [dec, out]
+    F0 = [np.zeros((n, n)), out0]
 
     if prob.with_input:
         # [(u^2/rho^2) P, Y'; Y, nu I] >= 0
@@ -142,7 +139,7 @@ def solve(prob: LmiProblem) -> SolverResult:
     c = np.zeros(nvar)
     c[-1] = -1.0
     try:
-        sol = solvers.sdp(matrix(c), Gs=Gs, hs=hs, options=OPTIONS)
+        sol = solvers.sdp(matrix(c), Gs=Gs, hs=hs, kktsolver="chol", options=OPTIONS)
     except (ValueError, ArithmeticError):
         wall = time.perf_counter() - t0
         return SolverResult(None, None, float("nan"), "error", -1, TOLERANCE, wall, name())

@@ -21,6 +21,6 @@ def is_installed() -> bool:
 
 
 def solve(prob: LmiProblem) -> SolverResult:
-    """Solve with CVXOPT; its default "chol" KKT solver fails on this problem, "robust" (LDL) does not."""
+    """Solve with CVXOPT; its default "chol" KKT solver fails here, "robust" (LDL) does not."""
     opts = {"abstol": TOLERANCE, "reltol": 1e-6, "feastol": TOLERANCE, "kktsolver": "robust"}
     return solve_with(prob, "CVXOPT", opts, TOLERANCE)

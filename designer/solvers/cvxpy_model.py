@@ -38,12 +38,11 @@ def build(prob: LmiProblem) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Va
     decay = A @ P + P @ A.T - B @ Y - Y.T @ B.T + prob.alpha * P + (nu / prob.alpha) * (Bd @ Bd.T)
     G = C @ P - D @ Y
     n_p = C.shape[0]
-    output = cp.bmat([[P, G.T], [G, np.eye(n_p)]])
+    output = cp.bmat([[P - prob.p_min_eig * np.eye(n), G.T], [G, np.eye(n_p)]])
     # cvxpy needs visibly symmetric expressions for >>; the sums are symmetric by construction
     cons = [
         0.5 * (decay + decay.T) << 0,
         0.5 * (output + output.T) >> 0,
-        P >> prob.p_min_eig * np.eye(n),
     ]
     if prob.with_input:
         inp = cp.bmat([[prob.u2_over_rho2 * P, Y.T], [Y, nu * np.eye(s)]])
@@ -51,7 +50,9 @@ def build(prob: LmiProblem) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Va
     return cp.Problem(cp.Maximize(nu), cons), P, Y, nu
 
 
-def solve_with(prob: LmiProblem, solver: str, options: dict[str, Any], tolerance: float) -> SolverResult:
+def solve_with(
+    prob: LmiProblem, solver: str, options: dict[str, Any], tolerance: float
+) -> SolverResult:
     """Solve ``prob`` through cvxpy with ``solver``; never raise on a solver failure."""
     problem, P, Y, nu = build(prob)
     t0 = time.perf_counter()

@@ -1,5 +1,7 @@
 #include "app.h"
 
+#include <string.h>
+
 #include "protocol.h"
 
 /* Largest frame each way, before COBS.  Host->device frames are at most 4 payload bytes. */
@@ -23,24 +25,35 @@ static uint8_t rx_enc[RX_ENC_MAX];
 static uint8_t rx_raw[RX_RAW_MAX];
 static uint8_t rx_len;
 static uint8_t rx_overlong; /* the frame being received did not fit: drop it at its 0x00 */
+/* The telemetry snapshot of the last tick, framed by exo_app_background. */
+static uint8_t tel_raw[EXO_PROTO_HEADER_LEN + EXO_TELEMETRY_LEN + EXO_PROTO_CRC_LEN];
+static uint8_t tel_pending;
 
 static uint8_t *payload(void) { return &tx_raw[EXO_PROTO_HEADER_LEN]; }
 
-/* Header, CRC, COBS, then all-or-nothing into the UART ring; 1 if queued.  The sequence
- * number advances even for a dropped frame, so that the host counts it as lost. */
-static uint8_t send_frame(uint8_t type, uint8_t len) {
-    tx_raw[EXO_HDR_OFF_VERSION] = EXO_PROTO_VERSION;
-    tx_raw[EXO_HDR_OFF_TYPE] = type;
-    exo_put_u16(&tx_raw[EXO_HDR_OFF_SEQ], exo_app.tx_seq++);
-    exo_put_u32(&tx_raw[EXO_HDR_OFF_TIMESTAMP_US], exo_app.tick_us);
+static void put_header(uint8_t *raw, uint8_t type) {
+    raw[EXO_HDR_OFF_VERSION] = EXO_PROTO_VERSION;
+    raw[EXO_HDR_OFF_TYPE] = type;
+    exo_put_u16(&raw[EXO_HDR_OFF_SEQ], exo_app.tx_seq++);
+    exo_put_u32(&raw[EXO_HDR_OFF_TIMESTAMP_US], exo_app.tick_us);
+}
+
+/* CRC, COBS, then all-or-nothing into the UART ring; 1 if queued.  The sequence number was
+ * taken even for a dropped frame, so that the host counts it as lost. */
+static uint8_t finish_frame(uint8_t *raw, uint8_t len) {
     uint8_t n = (uint8_t)(EXO_PROTO_HEADER_LEN + len);
-    exo_put_u32(&tx_raw[n], exo_crc32(tx_raw, n));
-    size_t m = exo_cobs_encode(tx_raw, (size_t)n + EXO_PROTO_CRC_LEN, tx_enc);
+    exo_put_u32(&raw[n], exo_crc32(raw, n));
+    size_t m = exo_cobs_encode(raw, (size_t)n + EXO_PROTO_CRC_LEN, tx_enc);
     if (hal_uart_write(tx_enc, (uint16_t)m) == 0) {
         exo_app.count.tx_dropped++;
         return 0;
     }
     return 1;
+}
+
+static uint8_t send_frame(uint8_t type, uint8_t len) {
+    put_header(tx_raw, type);
+    return finish_frame(tx_raw, len);
 }
 
 uint8_t exo_app_flags(void) {
@@ -87,12 +100,17 @@ static void send_ack(uint8_t type, uint16_t seq, uint8_t result) {
     (void)send_frame(EXO_FRAME_ACK, EXO_ACK_LEN);
 }
 
-static void send_telemetry(void) {
-    uint8_t *p = payload();
+static void snapshot_telemetry(void) {
+    if (tel_pending) {
+        exo_app.count.tx_dropped++; /* the previous one never got its idle time */
+    }
+    put_header(tel_raw, EXO_FRAME_TELEMETRY);
+    uint8_t *p = &tel_raw[EXO_PROTO_HEADER_LEN];
     exo_put_u32(&p[EXO_TELEMETRY_OFF_TICK], exo_app.tick);
     p[EXO_TELEMETRY_OFF_PERIOD] = exo_app.rot.period;
     p[EXO_TELEMETRY_OFF_FLAGS] = exo_app_flags();
-    exo_put_u16(&p[EXO_TELEMETRY_OFF_ACTIVE_MASK], hal_flash_u16(&hal_tables()->mask[exo_app.rot.period]));
+    exo_put_u16(&p[EXO_TELEMETRY_OFF_ACTIVE_MASK],
+                hal_flash_u16(&hal_tables()->mask[exo_app.rot.period]));
     exo_put_u16(&p[EXO_TELEMETRY_OFF_FAULT], exo_app.faults.latched);
     for (uint8_t i = 0; i < EXO_NX; i++) {
         exo_put_u16(&p[EXO_TELEMETRY_OFF_X_HAT + 2u * i], (uint16_t)exo_app.ctl.x[i]);
@@ -100,7 +118,14 @@ static void send_telemetry(void) {
     for (uint8_t i = 0; i < EXO_NU; i++) {
         exo_put_u16(&p[EXO_TELEMETRY_OFF_U + 2u * i], (uint16_t)exo_app.ctl.u[i]);
     }
-    (void)send_frame(EXO_FRAME_TELEMETRY, EXO_TELEMETRY_LEN);
+    tel_pending = 1;
+}
+
+void exo_app_background(void) {
+    if (tel_pending) {
+        tel_pending = 0;
+        (void)finish_frame(tel_raw, EXO_TELEMETRY_LEN);
+    }
 }
 
 static void send_fault_events(void) {
@@ -279,10 +304,10 @@ static uint32_t tables_crc(void) {
 void exo_app_boot(uint8_t reset_cause) {
     hal_outputs_off();
     const exo_tables_t *T = hal_tables();
-    exo_app_t zero = {0};
-    exo_app = zero;
+    memset(&exo_app, 0, sizeof exo_app);
     rx_len = 0;
     rx_overlong = 0;
+    tel_pending = 0;
     exo_app.reset_cause = reset_cause;
     exo_app.decimation = EXO_TELEMETRY_DECIMATION;
     exo_app.safe = 1;
@@ -337,6 +362,6 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     send_fault_events();
     if (++exo_app.decim_count >= exo_app.decimation) {
         exo_app.decim_count = 0;
-        send_telemetry();
+        snapshot_telemetry();
     }
 }

@@ -15,8 +15,7 @@ typedef struct {
 } exo_control_t;
 
 typedef struct {
-    int16_t tsv, a, b;      /* mantissas */
-    uint8_t q_tsv, q_a, q_b; /* shifts */
+    uint16_t tsv, a, b;     /* unsigned 0.16 mantissas (EXO_EST_Q) */
     int16_t pos_limit, vel_limit;
 } exo_estimator_t;
 
@@ -39,12 +38,17 @@ static inline int16_t exo_clamp16(int32_t v, int16_t lim) {
     return v > lim ? lim : (v < -lim ? (int16_t)-lim : (int16_t)v);
 }
 
-/* Run the estimator and the gain product for period `period`, reading each sensor through
- * hal_adc_wait as soon as it is converted.  Returns the number of sensors outside the ADC
+/* Run the estimator for each sensor as soon as hal_adc_wait says it is converted (so it
+ * overlaps the conversions of the next sensors), then u = -K^period x_hat on the active
+ * rows, saturated.  Returns the number of sensors outside the ADC
  * window; *first_bad is the first of them (0xFFFF if none).  Out-of-window sensors are
  * predicted, not corrected. */
 uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
                          uint16_t *first_bad);
+
+/* u = -K^period x_hat on the active rows of `period`, saturated at +-EXO_FORCE_LIMIT; the
+ * inactive rows get 0. */
+void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period);
 
 /* Force (LSB) -> PWM duty 0..EXO_PWM_TOP and direction (1 = reverse, negative force). */
 uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse);

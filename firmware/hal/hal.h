@@ -24,10 +24,10 @@ uint8_t hal_reset_cause(void);
 /* Clock: microseconds since boot (wraps), latched at each control tick by the back end. */
 uint32_t hal_micros(void);
 
-/* Position sensors.  The back end starts converting every sensor at the control tick (so the
- * sampling instant does not move with the main loop); hal_adc_wait(i) returns sensor i's
- * 10-bit count of this tick, waiting only if it is still converting.  This is how the
- * estimator and the gain product overlap the conversions. */
+/* Position sensors.  The back end converts every sensor on its own (interrupt-driven, timed
+ * by the hardware so that the sampling instants do not move with the main loop);
+ * hal_adc_wait(i) returns sensor i's 10-bit count for this tick, waiting only if it is still
+ * converting.  AVR: the sequence ends just before the tick (hal/avr/hal.c). */
 uint16_t hal_adc_wait(uint8_t sensor);
 
 /* H-bridges: duty 0..EXO_PWM_TOP, reverse = direction pin level, and the common enable. */
@@ -45,14 +45,10 @@ uint8_t hal_uart_rx_overflow(void);
 
 void hal_watchdog_kick(void);
 
-/* Flash tables: the generated exo_tables, read only through these accessors (PROGMEM on AVR,
- * a RAM copy in SIL so that the harness can corrupt it). */
+/* Flash tables: the generated exo_tables, read only through the accessors of the back end's
+ * hal_flash.h (static inline: hal_flash_u8/i16/u16/u32/i32/f32), PROGMEM reads on AVR, a
+ * RAM copy in SIL so that the harness can corrupt it. */
 const exo_tables_t *hal_tables(void);
-uint8_t hal_flash_u8(const uint8_t *p);
-int16_t hal_flash_i16(const int16_t *p);
-uint16_t hal_flash_u16(const uint16_t *p);
-uint32_t hal_flash_u32(const uint32_t *p);
-int32_t hal_flash_i32(const int32_t *p);
-float hal_flash_f32(const float *p);
+#include "hal_flash.h"
 
 #endif /* HAL_H_ */

@@ -48,7 +48,12 @@
 
 /* Position sensors: Y = count * 2^POS_SHIFT - ADC_ZERO; counts outside [MIN, MAX] are a fault. */
 #define EXO_POS_SHIFT {{ pos_shift }}
+/* The alpha-beta constants in exo_tables.est are unsigned 0.16 mantissas: the rescaling is
+ * a byte move on the AVR (a variable or odd 32-bit shift is a loop of 5 cycles a bit). */
+#define EXO_EST_Q 16
 #define EXO_FORCE_LIMIT {{ force_limit }}
+/* 1: a non-zero command gets the force-voltage map's offset added back (duty_offset). */
+#define EXO_COMPENSATE_OFFSET {{ compensate }}
 /* IEEE-754 bit patterns of the LSBs, for the info frame (no float arithmetic needed). */
 #define EXO_POSITION_LSB_F32 0x{{ '%08X' % pos_lsb_bits }}ul
 #define EXO_VELOCITY_LSB_F32 0x{{ '%08X' % vel_lsb_bits }}ul
@@ -82,7 +87,7 @@
 typedef struct {
     uint32_t dwell_ticks[EXO_N_ORDER];   /* ticks each schedule entry lasts */
     int32_t duty_gain;                   /* duty = (|u| * gain + offset) >> duty_shift */
-    int32_t duty_offset;                 /* the force offset added back for a non-zero command */
+    int32_t duty_offset;                 /* force offset added back (if compensated) + rounding */
 {% if number_format == "float" %}
     float K[EXO_NP][EXO_NU][EXO_NX];     /* force LSB per state LSB */
 {% else %}
@@ -91,7 +96,7 @@ typedef struct {
     int16_t K_shift[EXO_NP];
     uint16_t mask[EXO_NP];               /* bit i: ESA i driven in this period */
     uint16_t order[EXO_N_ORDER];         /* rotation schedule: period indices, cyclic */
-    int16_t est[6];                      /* alpha-beta: Ts*v, alpha, beta/Ts as (mantissa, shift) */
+    uint16_t est[3];                     /* alpha-beta: Ts*v_lsb/x_lsb, alpha, beta*x_lsb/(Ts*v_lsb), 0.16 */
     int16_t duty_shift;
     int16_t adc_zero;
     uint16_t adc_min;

@@ -103,10 +103,23 @@ static int ring_put(ring_t *r, uint8_t b)
 }
 
 typedef struct {
+    uint32_t addr, size;
+    char name[64];
+} sym_t;
+
+typedef struct {
     /* options */
     const char *elf, *hex, *bootloader, *pty_link, *report, *step_symbol;
     int reset_on_open, realtime, plant_in, plant_out, paint_byte, uart_pipe;
     uint64_t max_cycles, substep;
+    int sync_vector, synced;
+    uint64_t tick_cycles;
+    /* actuation latency: tick interrupt -> the step's last PWM compare register write */
+    avr_cycle_count_t tick_at, last_pwm_write;
+    uint32_t *act_lat;
+    size_t n_act, cap_act;
+    uint32_t adc_phase[N_ADC][64]; /* conversions by channel and substep of the tick */
+    avr_cycle_count_t sync_cycle;
     uint16_t adc_const;
     /* simulator */
     avr_t *avr;
@@ -142,6 +155,17 @@ typedef struct {
     uint64_t isr_count[MAX_VECTORS], isr_worst[MAX_VECTORS];
     uint16_t min_sp;
     uint64_t resets;
+    /* ELF symbols: functions (for the step profile) and objects (for --read-symbol) */
+    sym_t *funcs;
+    size_t n_funcs;
+    sym_t *objs;
+    size_t n_objs;
+    uint64_t *func_cycles; /* cycles spent in each function while inside the step */
+    avr_cycle_count_t prof_last;
+    size_t prof_func;
+    const char *read_syms[16];
+    size_t n_read_syms;
+    struct timespec cpu0;
     /* boot loader: when the CPU first left the boot section after the last reset */
     int boot_watch;
     avr_cycle_count_t reset_cycle, app_entry_after;
@@ -305,6 +329,12 @@ static void adc_start_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     H.adc_latched = ch < N_ADC ? H.adc_code[ch] : 0;
     H.adc_latched_valid = 1;
     H.adc_conversions++;
+    /* Where in the control period each channel is sampled, in substeps after the tick. */
+    if (H.synced && H.tick_cycles && ch < N_ADC) {
+        uint64_t idx = ((H.avr->cycle - H.sync_cycle) % H.tick_cycles) / H.substep;
+        if (idx < 64)
+            H.adc_phase[ch][idx]++;
+    }
     if (ch >= 8 && ch < N_ADC)
         H.adc_high_channel_conversions++;
 }
@@ -469,10 +499,36 @@ static void fast_sleep(struct avr_t *avr, avr_cycle_count_t how_long)
 
 /* ------------------------------------------------------------------ interrupt latency */
 
+static void push_actuation(void)
+{
+    if (!H.tick_at || H.last_pwm_write < H.tick_at)
+        return;
+    if (H.n_act == H.cap_act) {
+        H.cap_act = H.cap_act ? 2 * H.cap_act : 4096;
+        H.act_lat = realloc(H.act_lat, H.cap_act * sizeof *H.act_lat);
+        if (!H.act_lat)
+            die("out of memory");
+    }
+    H.act_lat[H.n_act++] = (uint32_t)(H.last_pwm_write - H.tick_at);
+}
+
 static void int_pending_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
     uintptr_t v = (uintptr_t)param;
+    /* --sync-vector: the plant's grid starts at the firmware's first control tick, so every
+     * tick falls on a lockstep boundary (as in SIL, where the plant steps tick to tick). */
+    if (value && H.sync_vector && (int)v == H.sync_vector) {
+        push_actuation();
+        H.tick_at = H.avr->cycle;
+    }
+    if (value && H.sync_vector && (int)v == H.sync_vector && !H.synced && H.plant_in >= 0) {
+        H.synced = 1;
+        H.sync_cycle = H.avr->cycle;
+        avr_cycle_timer_cancel(H.avr, plant_timer, NULL);
+        plant_exchange();
+        avr_cycle_timer_register(H.avr, H.substep, plant_timer, NULL);
+    }
     if (value && v < MAX_VECTORS && H.pending_at[v] == 0)
         H.pending_at[v] = H.avr->cycle ? H.avr->cycle : 1;
 }
@@ -490,6 +546,24 @@ static void int_running_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     }
     H.pending_at[v] = 0;
     H.isr_count[v]++;
+}
+
+/* Shares the address with the timer module (simavr dispatches a write to every callback). */
+static void pwm_write_hook(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    (void)param;
+    avr->data[addr] = v;
+    H.last_pwm_write = avr->cycle;
+}
+
+static void hook_pwm_writes(void)
+{
+    /* Writing the low byte commits a 16-bit OCR.  simavr 1.6 shares at most 4 addresses
+     * between callbacks in all, so only OCR3A and OCR5B are watched: the first and the last
+     * ESA of the default pin map, which the firmware writes in that order. */
+    static const uint16_t ocr_low[] = {0x98, 0x12A};
+    for (size_t i = 0; i < sizeof ocr_low / sizeof ocr_low[0]; i++)
+        avr_register_io_write(H.avr, ocr_low[i], pwm_write_hook, NULL);
 }
 
 static void hook_interrupts(void)
@@ -553,27 +627,123 @@ static void load_elf_segments(const char *file)
     close(fd);
 }
 
+static int cmp_sym(const void *a, const void *b)
+{
+    const sym_t *x = a, *y = b;
+    return (x->addr > y->addr) - (x->addr < y->addr);
+}
+
+/* Functions and objects from the ELF's symbol table, with their sizes (simavr's own table
+ * has neither sizes nor types). */
+static void load_elf_symbols(const char *file)
+{
+    int fd = open(file, O_RDONLY);
+    Elf *e = fd >= 0 ? elf_begin(fd, ELF_C_READ, NULL) : NULL;
+    if (!e)
+        die("cannot read the ELF symbols");
+    Elf_Scn *scn = NULL;
+    while ((scn = elf_nextscn(e, scn)) != NULL) {
+        GElf_Shdr sh;
+        if (!gelf_getshdr(scn, &sh) || sh.sh_type != SHT_SYMTAB)
+            continue;
+        Elf_Data *d = elf_getdata(scn, NULL);
+        size_t n = sh.sh_entsize ? sh.sh_size / sh.sh_entsize : 0;
+        H.funcs = calloc(n + 1, sizeof *H.funcs);
+        H.objs = calloc(n + 1, sizeof *H.objs);
+        if (!H.funcs || !H.objs)
+            die("out of memory");
+        for (size_t i = 0; i < n; i++) {
+            GElf_Sym sym;
+            if (!gelf_getsym(d, (int)i, &sym))
+                continue;
+            const char *name = elf_strptr(e, sh.sh_link, sym.st_name);
+            if (!name || !*name)
+                continue;
+            int type = GELF_ST_TYPE(sym.st_info);
+            sym_t *t = NULL;
+            /* libgcc's assembler routines (__mulsi3, __udivmodsi4, ...) are NOTYPE labels. */
+            if ((type == STT_FUNC || type == STT_NOTYPE) && sym.st_value < DATA_OFFSET &&
+                strncmp(name, ".L", 2))
+                t = &H.funcs[H.n_funcs++];
+            else if (type == STT_OBJECT || type == STT_NOTYPE)
+                t = &H.objs[H.n_objs++];
+            if (!t)
+                continue;
+            t->addr = (uint32_t)sym.st_value;
+            t->size = (uint32_t)sym.st_size;
+            snprintf(t->name, sizeof t->name, "%s", name);
+        }
+    }
+    elf_end(e);
+    close(fd);
+    qsort(H.funcs, H.n_funcs, sizeof *H.funcs, cmp_sym);
+    H.func_cycles = calloc(H.n_funcs + 1, sizeof *H.func_cycles);
+    if (!H.func_cycles)
+        die("out of memory");
+}
+
+/* Index of the function holding byte address pc, or n_funcs when none does. */
+static size_t func_at(uint32_t pc)
+{
+    size_t lo = 0, hi = H.n_funcs;
+    while (lo < hi) {
+        size_t mid = (lo + hi) / 2;
+        if (H.funcs[mid].addr <= pc)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    if (lo == 0)
+        return H.n_funcs;
+    /* A sized symbol covers its bytes; an unsized label runs to the next symbol. */
+    size_t i = lo - 1;
+    while (i > 0 && H.funcs[i].size == 0 && H.funcs[i - 1].addr == H.funcs[i].addr)
+        i--;
+    const sym_t *f = &H.funcs[i];
+    if (f->size)
+        return pc < f->addr + f->size ? i : H.n_funcs;
+    return i;
+}
+
+static const sym_t *find_obj(const char *name)
+{
+    for (size_t i = 0; i < H.n_objs; i++)
+        if (!strcmp(H.objs[i].name, name))
+            return &H.objs[i];
+    return NULL;
+}
+
 static void find_symbols(void)
 {
     if (!H.have_elf)
         return;
-    for (uint32_t i = 0; i < H.fw.symbolcount; i++) {
-        const avr_symbol_t *s = H.fw.symbol[i];
-        if (H.step_symbol && !strcmp(s->symbol, H.step_symbol))
-            H.step_addr = s->addr;
-        if (!strcmp(s->symbol, "__heap_start") || (!H.heap_start && !strcmp(s->symbol, "_end")))
-            H.heap_start = s->addr >= DATA_OFFSET ? s->addr - DATA_OFFSET : s->addr;
-    }
+    load_elf_symbols(H.elf);
+    for (size_t i = 0; i < H.n_funcs; i++)
+        if (H.step_symbol && !strcmp(H.funcs[i].name, H.step_symbol))
+            H.step_addr = H.funcs[i].addr;
+    const sym_t *heap = find_obj("__heap_start");
+    if (!heap)
+        heap = find_obj("_end");
+    if (heap)
+        H.heap_start = heap->addr >= DATA_OFFSET ? heap->addr - DATA_OFFSET : heap->addr;
     if (H.step_symbol && !H.step_addr) {
         fprintf(stderr, "exo-pil: symbol %s not found in %s\n", H.step_symbol, H.elf);
         exit(2);
+    }
+    for (size_t i = 0; i < H.n_read_syms; i++) {
+        const sym_t *o = find_obj(H.read_syms[i]);
+        if (!o || o->addr < DATA_OFFSET || o->size == 0 || o->size > 8) {
+            fprintf(stderr, "exo-pil: --read-symbol %s: no SRAM object of 1..8 bytes by that "
+                            "name in %s\n", H.read_syms[i], H.elf);
+            exit(2);
+        }
     }
 }
 
 static void arm_timers(void)
 {
     avr_cycle_timer_register(H.avr, avr_usec_to_cycles(H.avr, 1000), service_timer, NULL);
-    if (H.plant_in >= 0)
+    if (H.plant_in >= 0 && (!H.sync_vector || H.synced))
         avr_cycle_timer_register(H.avr, H.substep, plant_timer, NULL);
 }
 
@@ -662,6 +832,7 @@ static void setup(void)
         H.adc_code[i] = H.adc_const;
 
     hook_interrupts();
+    hook_pwm_writes();
     if (!H.uart_pipe)
         pty_open();
     H.min_sp = 0xFFFF;
@@ -681,8 +852,17 @@ static int cmp_u32(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
+static int cmp_prof(const void *a, const void *b)
+{
+    uint64_t x = H.func_cycles[*(const size_t *)a], y = H.func_cycles[*(const size_t *)b];
+    return (x < y) - (x > y);
+}
+
 static void write_report(const char *reason, double wall_s)
 {
+    struct timespec c1;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
+    double cpu_s = (double)(c1.tv_sec - H.cpu0.tv_sec) + 1e-9 * (double)(c1.tv_nsec - H.cpu0.tv_nsec);
     FILE *f = H.report ? fopen(H.report, "w") : stderr;
     if (!f)
         die("cannot write the report");
@@ -691,6 +871,9 @@ static void write_report(const char *reason, double wall_s)
             (unsigned long long)H.avr->cycle, wall_s);
     fprintf(f, "  \"mcycles_per_s\": %.3f,\n  \"f_cpu\": %u,\n  \"pc\": %u,\n", mcps, F_CPU_HZ,
             (unsigned)H.avr->pc);
+    /* Per CPU second as well: the wall figure drops when other work shares the cores. */
+    fprintf(f, "  \"cpu_s\": %.6f,\n  \"mcycles_per_cpu_s\": %.3f,\n", cpu_s,
+            cpu_s > 0 ? (double)H.avr->cycle / cpu_s / 1e6 : 0.0);
     fprintf(f, "  \"resets\": %llu,\n  \"pty\": \"%s\",\n", (unsigned long long)H.resets, H.slave);
     fprintf(f, "  \"uart\": {\"to_host\": %llu, \"from_host\": %llu, \"dropped\": %llu},\n",
             (unsigned long long)H.bytes_to_host, (unsigned long long)H.bytes_from_host,
@@ -698,7 +881,17 @@ static void write_report(const char *reason, double wall_s)
     fprintf(f, "  \"adc\": {\"conversions\": %llu, \"channels_8_15\": %llu},\n",
             (unsigned long long)H.adc_conversions,
             (unsigned long long)H.adc_high_channel_conversions);
-    fprintf(f, "  \"plant_steps\": %llu,\n", (unsigned long long)H.plant_steps);
+    fprintf(f, "  \"adc_phase\": [");
+    for (int ch = 0; ch < N_ADC; ch++) {
+        fprintf(f, "%s[", ch ? ", " : "");
+        size_t n = H.tick_cycles && H.substep ? (size_t)((H.tick_cycles + H.substep - 1) / H.substep) : 0;
+        for (size_t i = 0; i < n && i < 64; i++)
+            fprintf(f, "%s%u", i ? ", " : "", H.adc_phase[ch][i]);
+        fprintf(f, "]");
+    }
+    fprintf(f, "],\n");
+    fprintf(f, "  \"plant_steps\": %llu,\n  \"sync_cycle\": %llu,\n",
+            (unsigned long long)H.plant_steps, (unsigned long long)H.sync_cycle);
     fprintf(f, "  \"boot\": {\"app_entries\": %llu, \"app_entry_after_reset_cycles\": %llu},\n",
             (unsigned long long)H.app_entries, (unsigned long long)H.app_entry_after);
 
@@ -717,6 +910,39 @@ static void write_report(const char *reason, double wall_s)
             H.step_symbol ? H.step_symbol : "", (unsigned)H.step_addr, H.n_steps, smin, smed,
             smax, (unsigned long long)ssum);
 
+    uint32_t amin = 0, amed = 0, amax = 0;
+    if (H.n_act) {
+        qsort(H.act_lat, H.n_act, sizeof *H.act_lat, cmp_u32);
+        amin = H.act_lat[0];
+        amed = H.act_lat[H.n_act / 2];
+        amax = H.act_lat[H.n_act - 1];
+    }
+    fprintf(f, "  \"actuation_latency\": {\"count\": %zu, \"min\": %u, \"median\": %u, "
+               "\"max\": %u},\n", H.n_act, amin, amed, amax);
+    fprintf(f, "  \"step_profile\": [");
+    if (H.func_cycles && H.n_steps) {
+        size_t *idx = malloc((H.n_funcs + 1) * sizeof *idx);
+        if (!idx)
+            die("out of memory");
+        for (size_t i = 0; i <= H.n_funcs; i++)
+            idx[i] = i;
+        qsort(idx, H.n_funcs + 1, sizeof *idx, cmp_prof);
+        for (size_t i = 0; i < 25 && i <= H.n_funcs && H.func_cycles[idx[i]]; i++)
+            fprintf(f, "%s{\"function\": \"%s\", \"cycles_per_step\": %.1f}", i ? ", " : "",
+                    idx[i] < H.n_funcs ? H.funcs[idx[i]].name : "?",
+                    (double)H.func_cycles[idx[i]] / (double)H.n_steps);
+        free(idx);
+    }
+    fprintf(f, "],\n");
+    fprintf(f, "  \"symbols\": {");
+    for (size_t i = 0; i < H.n_read_syms; i++) {
+        const sym_t *o = find_obj(H.read_syms[i]);
+        uint64_t v = 0;
+        for (uint32_t b = 0; o && b < o->size; b++)
+            v |= (uint64_t)H.avr->data[o->addr - DATA_OFFSET + b] << (8 * b);
+        fprintf(f, "%s\"%s\": %llu", i ? ", " : "", H.read_syms[i], (unsigned long long)v);
+    }
+    fprintf(f, "},\n");
     fprintf(f, "  \"interrupts\": {");
     int first = 1;
     for (int v = 1; v < MAX_VECTORS; v++) {
@@ -755,7 +981,8 @@ static void usage(void)
             "               [--reset-on-open] [--realtime] [--cycles N] [--seconds S]\n"
             "               [--plant-fds IN,OUT] [--substep CYCLES] [--adc-const CODE]\n"
             "               [--step-symbol NAME] [--paint-byte B] [--report FILE]\n"
-            "               [--uart-pipe]\n");
+            "               [--uart-pipe] [--read-symbol NAME]... [--sync-vector N]\n"
+            "               [--tick-cycles N]\n");
     exit(2);
 }
 
@@ -769,7 +996,9 @@ int main(int argc, char **argv)
         {"plant-fds", required_argument, 0, 'p'},   {"substep", required_argument, 0, 'n'},
         {"adc-const", required_argument, 0, 'a'},   {"step-symbol", required_argument, 0, 'y'},
         {"paint-byte", required_argument, 0, 'k'},  {"report", required_argument, 0, 'o'},
-        {"uart-pipe", no_argument, 0, 'u'},         {0, 0, 0, 0}};
+        {"uart-pipe", no_argument, 0, 'u'},         {"read-symbol", required_argument, 0, 'R'},
+        {"sync-vector", required_argument, 0, 'V'}, {"tick-cycles", required_argument, 0, 'T'},
+        {0, 0, 0, 0}};
     H.plant_in = H.plant_out = -1;
     H.paint_byte = -1;
     H.substep = F_CPU_HZ / 2000; /* 0.5 ms */
@@ -794,6 +1023,13 @@ int main(int argc, char **argv)
         case 'k': H.paint_byte = (int)strtol(optarg, NULL, 0); break;
         case 'o': H.report = optarg; break;
         case 'u': H.uart_pipe = 1; break;
+        case 'V': H.sync_vector = (int)strtol(optarg, NULL, 0); break;
+        case 'T': H.tick_cycles = strtoull(optarg, NULL, 0); break;
+        case 'R':
+            if (H.n_read_syms == sizeof H.read_syms / sizeof H.read_syms[0])
+                die("too many --read-symbol options");
+            H.read_syms[H.n_read_syms++] = optarg;
+            break;
         default: usage();
         }
     }
@@ -812,6 +1048,7 @@ int main(int argc, char **argv)
     setup();
 
     const char *reason = "cycles";
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &H.cpu0);
     uint64_t t0 = wall_ns();
     for (;;) {
         int st = avr_run(H.avr);
@@ -824,10 +1061,17 @@ int main(int argc, char **argv)
             H.app_entry_after = H.avr->cycle - H.reset_cycle;
         }
         if (H.step_addr) {
+            if (H.in_step) {
+                /* Charge the cycles since the last instruction to where it ran. */
+                H.func_cycles[H.prof_func] += H.avr->cycle - H.prof_last;
+                H.prof_last = H.avr->cycle;
+                H.prof_func = func_at(H.avr->pc);
+            }
             if (!H.in_step && H.avr->pc == H.step_addr) {
                 H.in_step = 1;
                 H.step_sp = sp;
-                H.step_t0 = H.avr->cycle;
+                H.step_t0 = H.prof_last = H.avr->cycle;
+                H.prof_func = func_at(H.avr->pc);
             } else if (H.in_step && sp > H.step_sp) {
                 /* The return address popped: the call is over. */
                 if (H.n_steps == H.cap_steps) {
@@ -865,6 +1109,8 @@ int main(int argc, char **argv)
     }
     if (!H.uart_pipe)
         pty_service(); /* the last bytes the firmware sent */
+    else if (strcmp(reason, "signal"))
+        plant_exchange(); /* the same, through the pipe; the plant's answer is moot */
     double wall_s = (double)(wall_ns() - t0) / 1e9;
     write_report(reason, wall_s);
     if (H.pty_link && !H.uart_pipe)

@@ -7,6 +7,7 @@ stopped with interrupts off, or the plant asked to stop).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -27,7 +28,9 @@ __all__ = [
     "Harness",
     "HarnessError",
     "build_harness",
+    "build_selftest",
     "find_bootloader",
+    "run_with_plant",
 ]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -156,3 +159,70 @@ class Harness:
             raise HarnessError(f"exo-pil wrote no report:\n{self.stderr()}")
         data: dict[str, Any] = json.loads(self.report_path.read_text())
         return data
+
+
+def build_selftest(out_dir: Path | None = None, timeout_s: float = 120.0) -> Path:
+    """Compile the harness's self-test firmware (hil/pil/selftest) with avr-gcc; return the ELF."""
+    if shutil.which("avr-gcc") is None:
+        raise HarnessError("avr-gcc not found; run scripts/setup.sh (Debian package gcc-avr)")
+    out = Path(out_dir) if out_dir else REPO_ROOT / "build" / "pil"
+    out.mkdir(parents=True, exist_ok=True)
+    elf = out / "pil_selftest.elf"
+    src = PIL_DIR / "selftest" / "pil_selftest.c"
+    proc = subprocess.run(
+        ["avr-gcc", "-mmcu=atmega2560", "-DF_CPU=16000000UL", "-Os", "-std=c99", "-Wall",
+         "-Wextra", "-Werror", "-isystem", "/usr/include/simavr", "-o", str(elf), str(src)],
+        capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL,
+    )
+    if proc.returncode != 0:
+        raise HarnessError(f"building the PIL self-test firmware failed:\n{proc.stderr}")
+    return elf
+
+
+def run_with_plant(
+    exe: Path,
+    args: Sequence[str],
+    plant: Any,
+    workdir: Path,
+    timeout_s: float,
+) -> dict[str, Any]:
+    """Run ``exo-pil`` with ``plant`` (a :class:`hil.pil.plant_link.PilPlant`) in lockstep.
+
+    The plant is served from this thread; a timer stops the harness after ``timeout_s`` wall
+    seconds, which closes the pipes and ends the loop.  Returns the harness's report.
+    """
+    import threading
+
+    from hil.pil.plant_link import serve
+
+    h2p_r, h2p_w = os.pipe()
+    p2h_r, p2h_w = os.pipe()
+    h = Harness(exe, [*args, "--plant-fds", f"{p2h_r},{h2p_w}"], workdir, pass_fds=(p2h_r, h2p_w))
+    timed_out = threading.Event()
+
+    def expire() -> None:
+        timed_out.set()
+        h.stop()
+
+    timer = threading.Timer(timeout_s, expire)
+    try:
+        h.start()
+        # The child holds its own copies; ours must go, or EOF never reaches the reader.
+        os.close(p2h_r)
+        os.close(h2p_w)
+        p2h_r = h2p_w = -1
+        timer.start()
+        serve(plant, h2p_r, p2h_w)
+        h.wait(timeout_s)
+    finally:
+        timer.cancel()
+        h.stop()
+        for fd in (h2p_r, p2h_w, p2h_r, h2p_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+    if timed_out.is_set():
+        raise HarnessError(f"exo-pil did not finish within {timeout_s} s wall time")
+    assert h.proc is not None
+    if h.proc.returncode not in (0,):
+        raise HarnessError(f"exo-pil failed (exit {h.proc.returncode}):\n{h.stderr()}")
+    return h.report()

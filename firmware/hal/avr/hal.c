@@ -1,9 +1,11 @@
 /* AVR back end of the HAL for the ATmega2560 at 16 MHz (Arduino Mega 2560).
  *
- * Timer1 CTC: the control tick; its ISR latches the clock and starts the sensor sequence.
- * ADC: one conversion per sensor, chained by the ADC ISR, at 500 kHz (prescaler 32, 26 us a
- *   conversion, 16 sensors in ~420 us), so the estimator and the gain product of sensor i run
- *   while sensors i+1.. convert.
+ * Timer1 CTC: the control tick (compare A).  Compare B fires ADC_LEAD counts earlier and
+ *   starts the sensor sequence, so that the conversions run in the idle end of the previous
+ *   period and are done when the tick comes: the control step does not wait for them.
+ * ADC: one conversion per sensor, chained by the ADC ISR, at 500 kHz (prescaler 32, 13 ADC
+ *   clocks = 26 us a conversion, 16 sensors in ~420 us).  If a conversion is late anyway,
+ *   hal_adc_wait waits for that sensor only.
  * Timers 3/4/5: fast PWM, TOP in ICRn (EXO_PWM_TOP), prescaler 1; a channel at duty 0 has its
  *   compare output disconnected, so the pin is held low (no 1-clock spike per period).
  * USART0: U2X, interrupt-driven rings (single writer, single reader, power-of-two sizes).
@@ -25,23 +27,13 @@
 #if (EXO_TIMER1_OCR) > 65535u
 #error "control rate too low for Timer1 at /8"
 #endif
+/* Timer1 counts (F_CPU/8) for the whole sensor sequence, plus ~10% for ISR latency. */
+#define ADC_LEAD ((EXO_NMASS * 13u * 32u) / 8u + (EXO_NMASS * 13u * 32u) / 80u + 16u)
+#if ADC_LEAD * 2u > (EXO_TIMER1_OCR)
+#error "the sensor sequence takes more than half a control period at this rate"
+#endif
 
-static uint8_t reset_cause_saved __attribute__((section(".noinit")));
-
-/* Runs before .data/.bss are initialised, with the stack pointer set: keep the reset cause
- * (MCUSR must be cleared or the watchdog keeps resetting), stop a running watchdog, and
- * paint the free RAM so that the stack's high-water mark can be measured. */
-void exo_init3(void) __attribute__((naked, used, section(".init3")));
-void exo_init3(void) {
-    reset_cause_saved = MCUSR;
-    MCUSR = 0;
-    wdt_disable();
-    uint8_t *p = &_end;
-    uint8_t *top = (uint8_t *)SP - 8u;
-    while (p < top) {
-        *p++ = HAL_AVR_STACK_PAINT;
-    }
-}
+extern uint8_t hal_avr_reset_cause_saved;
 
 volatile uint8_t hal_avr_ticks_pending;
 static volatile uint32_t micros_at_tick;
@@ -171,17 +163,21 @@ void hal_init(void) {
     TCCR1A = 0;
     TCCR1B = _BV(WGM12) | _BV(CS11); /* CTC, /8 */
     OCR1A = EXO_TIMER1_OCR;
+    OCR1B = EXO_TIMER1_OCR - ADC_LEAD;
     TCNT1 = 0;
-    TIMSK1 = _BV(OCIE1A);
+    TIMSK1 = _BV(OCIE1A) | _BV(OCIE1B);
     wdt_enable(WDTO_60MS);
     sei();
 }
 
-uint8_t hal_reset_cause(void) { return (uint8_t)(reset_cause_saved & 0x0Fu); }
+uint8_t hal_reset_cause(void) { return (uint8_t)(hal_avr_reset_cause_saved & 0x0Fu); }
 
 ISR(TIMER1_COMPA_vect) {
     micros_at_tick += EXO_TICK_US;
     hal_avr_ticks_pending++;
+}
+
+ISR(TIMER1_COMPB_vect) {
     adc_done = 0;
     adc_select_and_start(adc_channel[0]);
 }
@@ -302,12 +298,6 @@ uint8_t hal_uart_rx_overflow(void) {
 void hal_watchdog_kick(void) { wdt_reset(); }
 
 const exo_tables_t *hal_tables(void) { return &exo_tables; }
-uint8_t hal_flash_u8(const uint8_t *p) { return pgm_read_byte(p); }
-int16_t hal_flash_i16(const int16_t *p) { return (int16_t)pgm_read_word(p); }
-uint16_t hal_flash_u16(const uint16_t *p) { return pgm_read_word(p); }
-uint32_t hal_flash_u32(const uint32_t *p) { return pgm_read_dword(p); }
-int32_t hal_flash_i32(const int32_t *p) { return (int32_t)pgm_read_dword(p); }
-float hal_flash_f32(const float *p) { return pgm_read_float(p); }
 
 /* Stack high-water mark: the painted bytes between the end of .bss and the lowest stack
  * address reached are still HAL_AVR_STACK_PAINT.  Scanned a few bytes per call, in the

@@ -1,4 +1,5 @@
-/* AVR entry point: boot, then one exo_app_tick per Timer1 tick; idle time scans the stack. */
+/* AVR entry point: boot, then one exo_app_tick per Timer1 tick; the idle time frames the
+ * telemetry and scans the painted stack. */
 #include <avr/io.h>
 #include <util/atomic.h>
 
@@ -8,13 +9,14 @@
 
 #if defined(EXO_PIL)
 /* PIL builds only: tells simavr the part and clock when it loads the ELF. */
-#include <simavr/avr/avr_mcu_section.h>
+#include <avr/avr_mcu_section.h> /* simavr's, via -idirafter in the Makefile */
 AVR_MCU(F_CPU, "atmega2560");
 AVR_MCU_VOLTAGES(5000, 5000, 5000);
 #endif
 
-/* Cycles from the tick to the end of its work (Timer1 counts at F_CPU / 8), for PIL and the
- * bench: the last step and the largest since boot. */
+/* Cycles from the tick to the end of the control step (outputs written, telemetry snapshot
+ * taken; Timer1 counts at F_CPU / 8, so 8-cycle resolution), for PIL and the bench: the
+ * last step and the largest since boot.  The telemetry framing after it is idle-time work. */
 volatile uint16_t exo_step_cycles_last;
 volatile uint16_t exo_step_cycles_max;
 
@@ -40,5 +42,6 @@ int main(void) {
         if (c > exo_step_cycles_max) {
             exo_step_cycles_max = c;
         }
+        exo_app_background();
     }
 }

@@ -69,9 +69,3 @@ uint8_t hal_uart_rx_overflow(void) {
 void hal_watchdog_kick(void) { hal_sil.wdt_kicks++; }
 
 const exo_tables_t *hal_tables(void) { return &hal_sil.tables; }
-uint8_t hal_flash_u8(const uint8_t *p) { return *p; }
-int16_t hal_flash_i16(const int16_t *p) { return *p; }
-uint16_t hal_flash_u16(const uint16_t *p) { return *p; }
-uint32_t hal_flash_u32(const uint32_t *p) { return *p; }
-int32_t hal_flash_i32(const int32_t *p) { return *p; }
-float hal_flash_f32(const float *p) { return *p; }

@@ -49,6 +49,7 @@ void sil_tick(void) {
     }
     overrun_missed = 0;
     exo_app_tick(elapsed);
+    exo_app_background();
 }
 
 void sil_get_outputs(int16_t duty[8], uint8_t dir[8], uint8_t *enable) {

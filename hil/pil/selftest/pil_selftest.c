@@ -11,7 +11,7 @@
  *   - a painted stack, and EICRA/EICRB in edge mode (simavr polls level-sensed inputs).
  *
  * Its control step is a loopback that the harness test can check exactly:
- *   duty_i = adc[i] * TOP / 1023 on ESA i, direction_i = adc[8 + i] >= 512,
+ *   duty_i = adc[i] * 25 / 32 (0..799 = TOP) on ESA i, direction_i = adc[8 + i] >= 512,
  * followed by an 8x32 int16 multiply-accumulate (the size of the exomuscle gain product) so
  * the step's cycle count has a known lower bound (bench/firmware_cycles.py).
  */
@@ -105,7 +105,7 @@ void control_step(void)
     sei();
     uint8_t dir = 0;
     for (uint8_t i = 0; i < NU; i++) {
-        *OCR[i] = (uint16_t)(((uint32_t)adc_copy[i] * PWM_TOP) / 1023u);
+        *OCR[i] = (uint16_t)(((uint32_t)adc_copy[i] * 25u) >> 5);
         if (adc_copy[NU + i] >= 512)
             dir |= (uint8_t)(1u << i);
     }

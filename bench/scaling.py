@@ -1,0 +1,190 @@
+"""Scaling benchmark: one certified method-A solve at N = 4, 8, 16, 32 ESAs, two ways.
+
+For each size the generic cvxpy formulation (:func:`designer.lmi.solve_mu`) and the structured
+solver (:func:`designer.structured.solve_mu_structured`) solve the same SDP (full actuation,
+alpha fixed) in the same run.  Each solve runs in a fresh process, so its wall time, CPU time
+and peak resident memory are its own; mu and the certificate come from the same certify().
+A growth exponent t ~ N^p is fitted to each method's measured CPU times (wall time is printed
+too, but on a shared machine it measures the neighbours as well).  A solve whose CPU time,
+predicted from the previous size with that exponent (4.6 before two points exist), would
+exceed ``--cap`` seconds is skipped, and the output says so.
+
+Two output models are measured, because they decide whether the reductions apply:
+
+* ``paper``: the model as built (p = C x + D u with D = [0.01 I; 0], which pairs output i
+  with ESA i: the pairing breaks the mirror symmetry, so the structured solver falls back to
+  its one-block direct path);
+* ``stacked``: p = [C x; D u], the same weights without that pairing (mirror-symmetric).
+
+Usage: ``python bench/scaling.py [--sizes 4 8 16 32] [--cap 120] [--family paper stacked]``;
+``--profile N`` instead prints where the generic solve spends its time at N ESAs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import dataclasses
+import io
+import math
+import multiprocessing as mp
+import pstats
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from designer.config import default_config_text, parse_config
+from designer.model import Model, build_model
+
+ALPHA = 0.1
+DEFAULT_EXPONENT = 4.6  # designer-notes.md, generic dense interior point
+
+
+def network(n_esa: int, family: str) -> tuple[Model, float, float]:
+    """The paper's chain with ``n_esa`` ESAs; rho and u_max of the paper's example."""
+    text = default_config_text().replace("esas_per_fibre = 8", f"esas_per_fibre = {n_esa}")
+    cfg = parse_config(text)
+    model = build_model(cfg)
+    if family == "stacked":
+        n_p, n_u = model.C.shape[0], model.n_u
+        w = cfg.performance.input_weight
+        C = np.vstack([model.C, np.zeros((n_u, model.n_x))])
+        D = np.vstack([np.zeros((n_p, n_u)), w * np.eye(n_u)])
+        model = dataclasses.replace(model, C=C, D=D)
+    return model, cfg.performance.rho, cfg.performance.u_max_N
+
+
+def _child(conn: Any, n_esa: int, family: str, method: str) -> None:
+    model, rho, u_max = network(n_esa, family)
+    g = np.ones(model.n_u, dtype=bool)
+    from designer.lmi import solve_mu
+    from designer.structured import solve_mu_structured
+
+    solve = solve_mu if method == "generic" else solve_mu_structured
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0, c0 = time.perf_counter(), time.process_time()
+    syn = solve(model, g, g, ALPHA, rho=rho, u_max=u_max)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    conn.send({"wall": wall, "cpu": cpu, "rss_mb": peak / 1024, "base_mb": base / 1024,
+               "mu": syn.mu, "certified": syn.certified, "stage": syn.record.stage,
+               "iters": syn.record.iterations, "reason": syn.reason})
+    conn.close()
+
+
+def run_one(n_esa: int, family: str, method: str, timeout: float) -> dict[str, Any]:
+    """One solve in a fresh spawned process, killed after ``timeout`` seconds."""
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, n_esa, family, method))
+    proc.start()
+    child.close()
+    out: dict[str, Any] | None = None
+    if parent.poll(timeout):
+        out = parent.recv()
+    proc.join(5.0)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join()
+    return out if out is not None else {"killed": f"no answer within {timeout:.0f} s"}
+
+
+def fit_exponent(sizes: list[int], times: list[float]) -> float:
+    """Least-squares p in t = c N^p."""
+    if len(sizes) < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(sizes), np.log(times), 1)[0])
+
+
+def bench(sizes: list[int], families: list[str], cap: float) -> int:
+    """Run the benchmark table; return the number of uncertified results."""
+    bad = 0
+    for family in families:
+        print(f"\n== outputs: {family}  (alpha = {ALPHA}, full actuation, 1 fibre) ==")
+        print(f"{'N':>3} {'n_x':>4} {'method':<10} {'wall s':>8} {'cpu s':>8} {'peak MB':>8} "
+              f"{'mu':>10} {'cert':>5}  path")
+        mus: dict[tuple[int, str], float] = {}
+        for method in ("generic", "structured"):
+            done_n: list[int] = []
+            done_t: list[float] = []
+            for n in sizes:
+                if done_n:
+                    p = fit_exponent(done_n, done_t) if len(done_n) > 1 else DEFAULT_EXPONENT
+                    predicted = done_t[-1] * (n / done_n[-1]) ** (p if math.isfinite(p) else
+                                                                  DEFAULT_EXPONENT)
+                    if predicted > cap:
+                        print(f"{n:>3} {4 * n:>4} {method:<10} skipped: predicted {predicted:.0f} "
+                              f"CPU s > cap {cap:.0f} s (N^{p:.2f} from the sizes above)")
+                        continue
+                r = run_one(n, family, method, timeout=3 * cap)
+                if "killed" in r:
+                    print(f"{n:>3} {4 * n:>4} {method:<10} stopped: {r['killed']}")
+                    continue
+                done_n.append(n)
+                done_t.append(r["cpu"])
+                mus[(n, method)] = r["mu"]
+                bad += not r["certified"]
+                print(f"{n:>3} {4 * n:>4} {method:<10} {r['wall']:>8.2f} {r['cpu']:>8.2f} "
+                      f"{r['rss_mb']:>8.0f} {r['mu']:>10.6f} {r['certified']!s:>5}  "
+                      f"{r['stage']} ({r['iters']} it) {r['reason']}", flush=True)
+            print(f"    {method}: fitted growth of CPU time ~ N^{fit_exponent(done_n, done_t):.2f}"
+                  f" over N = {done_n}")
+        for n in sizes:
+            if (n, "generic") in mus and (n, "structured") in mus:
+                a, b = mus[(n, "generic")], mus[(n, "structured")]
+                print(f"    N = {n}: |mu_structured - mu_generic| / mu_generic = "
+                      f"{abs(b - a) / a:.1e}")
+    return bad
+
+
+def profile(n_esa: int) -> None:
+    """Where the generic solve's time goes: problem build, cvxpy compilation, solver."""
+    import cvxpy as cp
+
+    from designer.lmi import _scaled_problem
+    from designer.solvers import cvxpy_model
+
+    model, rho, u_max = network(n_esa, "paper")
+    g = np.ones(model.n_u, dtype=bool)
+    prob = _scaled_problem(model, g, g, ALPHA, rho, u_max, 1e-7, False)
+    t0 = time.perf_counter()
+    problem, *_ = cvxpy_model.build(prob)
+    t1 = time.perf_counter()
+    problem.get_problem_data(cp.CVXOPT)
+    t2 = time.perf_counter()
+    prof = cProfile.Profile()
+    prof.enable()
+    problem.solve(solver="CVXOPT", abstol=1e-7, reltol=1e-6, feastol=1e-7)
+    prof.disable()
+    t3 = time.perf_counter()
+    print(f"N = {n_esa} ({model.n_x} states): build {t1 - t0:.3f} s, cvxpy compile "
+          f"{t2 - t1:.3f} s, solve {t3 - t2:.2f} s ({problem.status})")
+    s = io.StringIO()
+    pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(8)
+    print(s.getvalue())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[4, 8, 16, 32])
+    ap.add_argument("--family", nargs="+", default=["paper", "stacked"],
+                    choices=["paper", "stacked"])
+    ap.add_argument("--cap", type=float, default=120.0,
+                    help="skip a solve predicted to take longer (s); default 120")
+    ap.add_argument("--profile", type=int, metavar="N", help="profile the generic solve")
+    args = ap.parse_args(argv)
+    if args.profile:
+        profile(args.profile)
+        return 0
+    bad = bench(args.sizes, args.family, args.cap)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,332 @@
+"""Method B: the paper's Approach 1 - relax Gamma to [0, 1], successive convex approximation.
+
+At a fixed decay rate alpha (``design.alpha``, else the paper's Scenario B value 0.104) and
+with mu1 = 1 (exact by the scale invariance of the LMIs, for every fixed Gamma), the relaxed
+problem is
+
+    L* = min  mu0 + w sum(Gamma)   over P, Y, Gamma = diag(g), 0 <= g <= 1, mu0
+         s.t. [A P + P A' + alpha P - B Gamma Y - Y' Gamma B',  Bd(Gamma); . , -alpha mu0 I] <= 0,
+              [P - eps I, (C P - D Gamma Y)'; C P - D Gamma Y, I] >= 0,
+
+with Bd(Gamma) = B Gamma under the ``actuator`` disturbance model (the force error of a
+partly-on ESA is partly present) and the full Bd under ``external``.  Both bilinear terms
+are of the form s (U V' + V U'), which the paper splits as
+
+    s (U V' + V U') = 1/2 (U + s V)(U + s V)' - 1/2 (U - s V)(U - s V)'
+
+(for the decay term U = B Gamma, V = Y', s = -1: the paper's P(Gamma, Y) - H(Gamma, Y)).
+The convex square enters through a Schur complement; the concave one is replaced by its
+linearisation at the previous iterate, a global over-estimator, so every SCA subproblem is
+a restriction of the relaxed problem: its optimum L_u,k is feasible for the relaxation, L_u,k
+>= L*, and L_u,k does not increase (the previous point stays feasible).  The SCA therefore
+gives an UPPER bound L_u* on the relaxed L*; it proves no lower bound on L* or on the binary
+optimum.  The u_max LMI is left out of the relaxation (inactive at the paper's data, see
+:mod:`designer.alpha`); the recovered selection is certified by :func:`designer.lmi.solve_mu`
+with it.  Iterations stop when |L_k - L_{k-1}| < sca_tol |L_{k-1}| (relative, because mu0
+is ~0.1 on the paper's data and an absolute 1e-2 would stop after one step) or at
+sca_max_iter.
+
+Binary recovery (the paper's slicing): rank g decreasing and add ESAs until the certified
+mu^2 <= target_mu2; the ">= 0.5" rule's selection is certified and reported too.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import cvxpy as cp
+import numpy as np
+from numpy.typing import NDArray
+
+from designer.config import Config
+from designer.exceptions import InfeasibleDesign
+from designer.lmi import (
+    MethodResult,
+    SolveRecord,
+    Synthesis,
+    available_actuators,
+    synthesize,
+)
+from designer.model import Model
+from designer.solvers.cvxpy_model import STATUS_MAP
+
+__all__ = ["PAPER_ALPHA_B", "SCAResult", "method_b", "sca_relaxation"]
+
+Array = NDArray[np.float64]
+Progress = Callable[[str], None] | None
+
+# The paper's Scenario B decay rate (Table I).
+PAPER_ALPHA_B = 0.104
+SQRT_HALF = float(np.sqrt(0.5))
+
+
+class SCAResult:
+    """The relaxation's outcome: relaxed Gamma, the SCA history and its records."""
+
+    def __init__(
+        self, gamma: Array, mu0: float, objective: float, history: list[float],
+        records: list[SolveRecord], converged: bool,
+    ) -> None:
+        self.gamma = gamma
+        self.mu0 = mu0
+        self.objective = objective
+        self.history = history
+        self.records = records
+        self.converged = converged
+
+
+def _sca_problem(
+    Az: Array, Bz: Array, Bdz: Array | None, Cz: Array, D: Array, alpha: float, eps: float,
+    weight: float, allowed: NDArray[np.bool_],
+) -> tuple[cp.Problem, dict[str, cp.Variable], dict[str, cp.Parameter]]:
+    """The convexified subproblem, linearisation point as parameters (DPP: compiled once)."""
+    n, m = Bz.shape
+    n_p = Cz.shape[0]
+    P = cp.Variable((n, n), symmetric=True)
+    Y = cp.Variable((m, n))
+    g = cp.Variable(m)
+    mu0 = cp.Variable(nonneg=True)
+    G = cp.diag(g)
+    # linearisation points of the concave parts and their (precomputed) outer products
+    Wd0 = cp.Parameter((n, m))
+    Kd0 = cp.Parameter((n, n), symmetric=True)
+    Wo0 = cp.Parameter((n + n_p, m))
+    Ko0 = cp.Parameter((n + n_p, n + n_p), symmetric=True)
+
+    # decay: s = -1, U = B Gamma, V = Y': convex W_c = B Gamma - Y', concave W_v = B Gamma + Y'
+    Wc = Bz @ G - Y.T
+    Wv = Bz @ G + Y.T
+    lin_d = Wd0 @ Wv.T + Wv @ Wd0.T - Kd0
+    top = -(Az @ P + P @ Az.T + alpha * P) + 0.5 * lin_d
+    Bd = Bz @ G if Bdz is None else Bdz
+    n_d = Bd.shape[1]
+    decay = cp.bmat([
+        [top, -Bd, SQRT_HALF * Wc],
+        [-Bd.T, alpha * mu0 * np.eye(n_d), np.zeros((n_d, m))],
+        [SQRT_HALF * Wc.T, np.zeros((m, n_d)), np.eye(m)],
+    ])
+    # output: s = +1, U = [0; D Gamma], V = [Y'; 0]
+    U = cp.vstack([np.zeros((n, m)), D @ G])
+    V = cp.vstack([Y.T, np.zeros((n_p, m))])
+    Woc = U + V
+    Wov = U - V
+    lin_o = Wo0 @ Wov.T + Wov @ Wo0.T - Ko0
+    S = cp.bmat([[P - eps * np.eye(n), P @ Cz.T], [Cz @ P, np.eye(n_p)]])
+    output = cp.bmat([[S + 0.5 * lin_o, SQRT_HALF * Woc], [SQRT_HALF * Woc.T, np.eye(m)]])
+    cons = [
+        0.5 * (decay + decay.T) >> 0,
+        0.5 * (output + output.T) >> 0,
+        g >= 0,
+        g <= allowed.astype(float),
+    ]
+    prob = cp.Problem(cp.Minimize(mu0 + weight * cp.sum(g)), cons)
+    return prob, {"P": P, "Y": Y, "g": g, "mu0": mu0}, {
+        "Wd0": Wd0, "Kd0": Kd0, "Wo0": Wo0, "Ko0": Ko0}
+
+
+def _set_point(
+    par: dict[str, cp.Parameter], Bz: Array, D: Array, n_p: int, g0: Array, Y0: Array,
+) -> None:
+    n = Bz.shape[0]
+    m = Bz.shape[1]
+    Wd0 = Bz * g0[None, :] + Y0.T
+    U0 = np.vstack([np.zeros((n, m)), D * g0[None, :]])
+    V0 = np.vstack([Y0.T, np.zeros((n_p, m))])
+    Wo0 = U0 - V0
+    par["Wd0"].value = Wd0
+    par["Kd0"].value = 0.5 * ((Wd0 @ Wd0.T) + (Wd0 @ Wd0.T).T)
+    par["Wo0"].value = Wo0
+    par["Ko0"].value = 0.5 * ((Wo0 @ Wo0.T) + (Wo0 @ Wo0.T).T)
+
+
+def sca_relaxation(
+    model: Model,
+    alpha: float,
+    start: Synthesis,
+    allowed: NDArray[np.bool_],
+    *,
+    weight: float,
+    max_iter: int,
+    tol: float,
+    p_min_eig: float = 1e-7,
+    solver: str = "CLARABEL",
+    progress: Progress = None,
+) -> SCAResult:
+    """Algorithm 1 of the paper on the relaxed problem, started at a feasible synthesis.
+
+    Parameters
+    ----------
+    model : Model
+    alpha : float
+        Fixed decay rate.
+    start : Synthesis
+        A synthesis driving exactly ``allowed`` (its P, Y, mu0 are a feasible point of the
+        first subproblem: the linearisation is exact at its own point).
+    allowed : ndarray of bool
+        ESAs that may take g_i > 0 (damaged ones are held at 0).
+    weight : float
+        The actuator weight w of the objective mu0 + w sum(g).
+    max_iter, tol : int, float
+        Stopping rule: |L_k - L_{k-1}| < tol |L_{k-1}|, or max_iter subproblems.
+    solver : str
+        A cvxpy conic solver name for the subproblems.
+
+    Returns
+    -------
+    SCAResult
+    """
+    t = model.state_scaling()
+    Az = model.A * t[None, :] / t[:, None]
+    Bz = model.Bu / t[:, None]
+    Cz = model.C * t[None, :]
+    D = model.D
+    Bdz = None if model.disturbance_model == "actuator" else model.Bd_all / t[:, None]
+    prob, var, par = _sca_problem(Az, Bz, Bdz, Cz, D, alpha, p_min_eig, weight, allowed)
+    g0 = allowed.astype(float)
+    Y0 = start.Y * (1.0 / t)[None, :]  # Y_x = Y_z T
+    history: list[float] = []
+    records: list[SolveRecord] = []
+    converged = False
+    mu0 = start.mu0
+    for k in range(max_iter):
+        _set_point(par, Bz, D, Cz.shape[0], g0, Y0)
+        t0 = time.perf_counter()
+        try:
+            prob.solve(solver=solver)
+            status = STATUS_MAP.get(prob.status, "unknown")
+        except cp.error.SolverError:
+            status = "error"
+        wall = time.perf_counter() - t0
+        stats = prob.solver_stats
+        iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
+        records.append(SolveRecord(f"sca[{k}]", solver, status, iters, 1e-8, wall))
+        if var["g"].value is None or status not in ("optimal", "optimal_inaccurate"):
+            if progress is not None:
+                progress(f"SCA {k + 1}: solver status {status}; stopping at the last iterate")
+            break
+        L = float(prob.value)
+        g0 = np.clip(np.asarray(var["g"].value, dtype=float), 0.0, 1.0)
+        Y0 = np.asarray(var["Y"].value, dtype=float)
+        mu0 = float(var["mu0"].value)
+        history.append(L)
+        if progress is not None:
+            progress(f"SCA {k + 1}: L = {L:.6g}, Gamma = {np.round(g0, 3).tolist()} "
+                     f"({wall:.2f} s)")
+        if len(history) >= 2 and abs(history[-1] - history[-2]) < tol * abs(history[-2]):
+            converged = True
+            break
+    objective = history[-1] if history else float("nan")
+    return SCAResult(g0, mu0, objective, history, records, converged)
+
+
+def _scalar_cost(s: Synthesis, weight: float) -> float:
+    return s.mu**2 + weight * int(s.inputs.sum()) if s.certified else float("inf")
+
+
+def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResult:
+    """Method B: SCA on the relaxed selection, then slicing to a certified binary selection.
+
+    Raises
+    ------
+    InfeasibleDesign
+        When full actuation is not certifiable at the chosen alpha, or no slice of the
+        ranking meets ``design.target_mu2``.
+    """
+    d, perf = cfg.design, cfg.performance
+    alpha = float(d.alpha) if d.alpha is not None else PAPER_ALPHA_B
+    common = {"rho": perf.rho, "u_max": perf.u_max_N, "p_min_eig": d.p_min_eig,
+              "solver": d.solver}
+    allowed = available_actuators(cfg, model.n_u)
+    records: list[SolveRecord] = []
+    start = synthesize(model, allowed, alpha, **common)  # type: ignore[arg-type]
+    records.append(start.record)
+    if not start.certified:
+        raise InfeasibleDesign(
+            f"method B: even every available ESA gives no certified design at alpha = {alpha} "
+            f"({start.reason}); choose another design.alpha or raise performance.u_max_N"
+        )
+    if progress is not None:
+        progress(f"method B: alpha = {alpha:.6g}, full actuation mu^2 = {start.mu2:.6g}")
+    t0 = time.perf_counter()
+    sca = sca_relaxation(
+        model, alpha, start, allowed, weight=d.actuator_weight, max_iter=d.sca_max_iter,
+        tol=d.sca_tol, p_min_eig=d.p_min_eig, progress=progress,
+    )
+    sca_wall = time.perf_counter() - t0
+    records.extend(sca.records)
+    gamma = sca.gamma
+    # rank: larger relaxed value first; ties (equal to 1e-6) keep the ESA order
+    order = [int(i) for i in np.argsort(-np.round(gamma, 6), kind="stable") if allowed[i]]
+    def certified_at(sel: NDArray[np.bool_]) -> Synthesis:
+        if np.array_equal(sel, allowed):
+            return start
+        s = synthesize(model, sel, alpha, **common)  # type: ignore[arg-type]
+        records.append(s.record)
+        return s
+
+    target = d.target_mu2
+    slices: list[dict[str, object]] = []
+    chosen: Synthesis | None = None
+    for k in range(1, len(order) + 1):
+        sel = np.zeros(model.n_u, dtype=bool)
+        sel[order[:k]] = True
+        s = certified_at(sel)
+        slices.append({"gamma": sel.astype(int).tolist(), "mu2": s.mu2, "certified": s.certified})
+        if progress is not None:
+            progress(f"slice {k}: ESAs {[i + 1 for i in order[:k]]} -> mu^2 = {s.mu2:.6g}")
+        if s.certified and (target is None or s.mu2 <= target):
+            if target is not None:
+                chosen = s
+                break
+            if chosen is None or _scalar_cost(s, d.actuator_weight) < _scalar_cost(
+                    chosen, d.actuator_weight):
+                chosen = s
+    if chosen is None:
+        raise InfeasibleDesign(
+            f"method B: no slice of the SCA ranking reaches mu^2 <= {target} at alpha = {alpha} "
+            f"(best: full actuation, mu^2 = {start.mu2:.4g}); raise design.target_mu2 or choose "
+            "another design.alpha"
+        )
+    half = (gamma >= 0.5) & allowed
+    if half.any():
+        s_half = certified_at(half)
+        half_report = {"gamma": half.astype(int).tolist(), "mu2": s_half.mu2,
+                       "certified": s_half.certified,
+                       "meets_target": bool(s_half.certified and (target is None
+                                                                 or s_half.mu2 <= target))}
+    else:
+        half_report = {"gamma": half.astype(int).tolist(), "mu2": float("inf"),
+                       "certified": False, "meets_target": False}
+    spread = float(gamma[allowed].max() - gamma[allowed].min()) if allowed.any() else 0.0
+    U_star = _scalar_cost(chosen, d.actuator_weight)
+    details: dict[str, object] = {
+        "alpha": alpha,
+        "actuator_weight": d.actuator_weight,
+        "relaxed_gamma": gamma.tolist(),
+        "ranking": [i + 1 for i in order],
+        "L_u_star": sca.objective,
+        "L_star_estimate": sca.objective,
+        "lower_is_certified": False,
+        "U_star": U_star,
+        "sca_history": sca.history,
+        "sca_iterations": len(sca.history),
+        "sca_converged": sca.converged,
+        "sca_wall_s": sca_wall,
+        "relaxed_mu0": sca.mu0,
+        "slices": slices,
+        "half_rule": half_report,
+        "gamma_spread": spread,
+        "informative": spread > 0.05,
+        "note": (
+            "L_u* is the SCA value: an upper bound on the relaxed optimum L* (each subproblem "
+            "restricts the relaxation), not a lower bound on it nor on the binary optimum; "
+            "L_star_estimate repeats it as the best available estimate of L*. U* is certified."
+        ),
+    }
+    lower = float(np.sqrt(max(sca.mu0, 0.0)))
+    return MethodResult(
+        method="B", synthesis=chosen, lower=lower, upper=chosen.mu,
+        gap=max(chosen.mu - lower, 0.0), curve=[(alpha, chosen.mu)], records=records,
+        details=details,
+    )

@@ -1,0 +1,230 @@
+"""``exo design``, ``exo pareto`` and ``exo config`` end to end, and the artefact they write.
+
+The default is designed in a subprocess exactly as a user runs it (method A at a fixed
+alpha, and the default method C), then the written design.json is read back by its two
+consumers (firmware codegen and the SIL harness), its hash recomputed, the .mat loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from designer.config import default_config_text, load_config
+from designer.export import canonical_hash, write_output_dir
+
+EXO = [sys.executable, "-m", "designer.cli"]
+ROOT = Path(__file__).resolve().parents[1]
+
+# a 3-ESA chain: 12 states, small SDPs, so method C and the Pareto front run in seconds
+SMALL = """
+name = "small-chain"
+[network]
+esas_per_fibre = 3
+[design]
+alpha = 0.1
+target_mu2 = 0.4
+[firmware]
+pwm_pins = [5, 2, 3]
+dir_pins = [22, 23, 24]
+adc_channels = [0, 1, 2, 3, 4, 5]
+"""
+
+
+def _exo(args: list[str], cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*EXO, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def _check_artefact(out: Path, n_u: int, n_x: int) -> dict:
+    for name in ("design.json", "report.md", "design.mat", "fig_norms.png", "fig_u.png",
+                 "fig_x1.png"):
+        assert (out / name).is_file(), name
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
+    doc = json.loads((out / "design.json").read_text())
+    # the hash names the content, by the documented rule and by the firmware's reader
+    assert doc["hash"] == canonical_hash(doc)
+    from firmware.design_io import canonical_hash as fw_hash
+    from firmware.design_io import parse_design as fw_parse
+    from hil.design_file import parse_design as sil_parse
+
+    assert fw_hash(doc) == doc["hash"]
+    fw = fw_parse(doc, "design.json")
+    sil = sil_parse(doc, "design.json")
+    assert fw.n_x == n_x and sil.n_mass == n_x // 2
+    assert doc["schema_version"] == 1
+    for key in ("config", "config_text", "model", "periods", "schedule", "estimator",
+                "discrete", "actuator", "firmware", "verification", "solver", "method",
+                "created"):
+        assert key in doc, key
+    p0 = doc["periods"][0]
+    K = np.asarray(p0["K"])
+    assert K.shape == (n_u, n_x)
+    g = np.asarray(p0["gamma"], dtype=bool)
+    assert np.all(K[~g] == 0)  # inactive ESAs have zero rows
+    assert p0["mu"] == pytest.approx(np.sqrt(p0["mu0"] * p0["mu1"]))
+    assert p0["bounds"]["lower"] <= p0["bounds"]["upper"] * (1 + 1e-9)
+    assert all(v <= 1e-6 for k, v in p0["lmi_max_eig"].items() if k != "p_min")
+    assert p0["lmi_max_eig"]["p_min"] > 0
+    ver = doc["verification"]
+    assert ver["passed"] and ver["hurwitz"] and ver["sim"]["ok"] and ver["sampled"]["ok"]
+    assert ver["sim"]["max_p_norm"] <= ver["sim"]["bound_p"]
+    assert ver["sampled"]["spectral_radius"] < 1
+    assert doc["schedule"] == {"order": [0], "dwell_s": [doc["config"]["periods"]["length_s"]],
+                               "period_length_s": doc["config"]["periods"]["length_s"]}
+    assert doc["estimator"]["rate_hz"] == doc["firmware"]["control_rate_hz"]
+    assert np.asarray(doc["discrete"]["Ad"]).shape == (n_x, n_x)
+    assert all({"stage", "solver", "status", "iterations", "tolerance", "wall_s"} <= set(r)
+               for r in doc["solver"])
+    mat = scipy.io.loadmat(out / "design.mat")
+    np.testing.assert_allclose(mat["K0"], K)
+    np.testing.assert_allclose(mat["A"], np.asarray(doc["model"]["A"]))
+    assert str(mat["design_hash"][0]) == doc["hash"]
+    report = (out / "report.md").read_text()
+    assert doc["hash"] in report and "Differences from the paper" in report
+    assert "![fig_norms.png](fig_norms.png)" in report
+    return doc
+
+
+def test_design_method_a_on_the_default(tmp_path: Path) -> None:
+    out = tmp_path / "designA"
+    proc = _exo(["design", "--method", "A", "--alpha", "0.1", "--out", str(out), "--json"],
+                tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "exo:" in proc.stderr  # progress goes to stderr
+    summary = json.loads(proc.stdout)
+    doc = _check_artefact(out, 8, 32)
+    p0 = doc["periods"][0]
+    assert p0["gamma"] == [1] * 8 and p0["alpha"] == 0.1
+    assert summary["mu"] == pytest.approx(p0["mu"]) and summary["hash"] == doc["hash"]
+    # designer-notes.md: one exact SDP at alpha = 0.1 for full actuation, mu ~ 0.33
+    assert 0.2 < p0["mu"] < 0.45
+    assert doc["config_text"] == default_config_text()
+    assert doc["overrides"] == {"design.method": "A", "design.alpha": 0.1}
+
+
+def test_design_default_method_c(tmp_path: Path) -> None:
+    """Plain ``exo design`` (method C, the paper's Scenario C) into the default out dir."""
+    proc = _exo(["design", "--json"], tmp_path, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    cfg, _ = load_config(None)
+    out = tmp_path / "out" / cfg.name
+    doc = _check_artefact(out, 8, 32)
+    p0 = doc["periods"][0]
+    assert doc["method"] == "C"
+    assert p0["mu"] ** 2 <= cfg.design.target_mu2
+    assert p0["bounds"]["gap"] == 0  # proven
+
+
+def test_damaged_esas_stay_off(tmp_path: Path) -> None:
+    (tmp_path / "small.toml").write_text(SMALL)
+    out = tmp_path / "d"
+    proc = _exo(["design", "small.toml", "--method", "C", "--damaged", "2", "--out", str(out)],
+                tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = _check_artefact(out, 3, 12)
+    assert doc["periods"][0]["gamma"][1] == 0
+    assert doc["config"]["periods"]["damaged"] == [2]
+
+
+def test_an_existing_output_is_replaced_whole(tmp_path: Path) -> None:
+    (tmp_path / "small.toml").write_text(SMALL)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "stale.txt").write_text("from an earlier run")
+    proc = _exo(["design", "small.toml", "--method", "A", "--out", str(out)], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert not (out / "stale.txt").exists()
+    _check_artefact(out, 3, 12)
+
+
+def test_a_design_failing_verification_is_not_written(tmp_path: Path) -> None:
+    """An estimator too slow for the gains: the sampled loop is unstable, exit 1."""
+    slow = SMALL.replace("[firmware]\n", "[firmware]\nestimator_bandwidth_hz = 0.5\n")
+    (tmp_path / "slow.toml").write_text(slow)
+    proc = _exo(["design", "slow.toml", "--method", "A", "--out", str(tmp_path / "x")],
+                tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "failed verification" in proc.stderr and "sampled loop" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_pareto_table_and_plot(tmp_path: Path) -> None:
+    (tmp_path / "small.toml").write_text(SMALL)
+    out = tmp_path / "p"
+    proc = _exo(["pareto", "small.toml", "--out", str(out), "--json"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert [r["k"] for r in doc["rows"]] == [1, 2, 3]
+    assert doc["alpha"] == 0.1 and doc["proven"]
+    assert (out / "pareto.png").stat().st_size > 0
+    assert json.loads((out / "pareto.json").read_text())["rows"] == doc["rows"]
+    plain = _exo(["pareto", "small.toml", "--out", str(out)], tmp_path)
+    assert plain.returncode == 0 and "Pareto front" in plain.stdout
+
+
+def test_config_show_and_list(tmp_path: Path) -> None:
+    proc = _exo(["config", "--show"], tmp_path)
+    assert proc.returncode == 0 and proc.stdout == default_config_text()
+    two = _exo(["config", "--show", "paper-2x4"], tmp_path)
+    assert two.returncode == 0 and "fibres = 2" in two.stdout
+    (tmp_path / "small.toml").write_text(SMALL)
+    mine = _exo(["config", "--show", "small.toml"], tmp_path)
+    assert mine.stdout == SMALL
+    listed = _exo(["config", "--list"], tmp_path)
+    assert "paper" in listed.stdout and "paper-2x4" in listed.stdout
+    # the config printed is a valid config
+    (tmp_path / "shown.toml").write_text(two.stdout)
+    cfg, _ = load_config(tmp_path / "shown.toml")
+    assert cfg.network.fibres == 2
+
+
+def test_output_is_all_or_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "res"
+
+    def boom(path: Path) -> None:
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_output_dir(out, {"a.txt": lambda p: p.write_text("a"), "b.txt": boom})
+    assert list(tmp_path.iterdir()) == []
+    write_output_dir(out, {"a.txt": lambda p: p.write_text("a")})
+    assert (out / "a.txt").read_text() == "a"
+    with pytest.raises(RuntimeError):
+        write_output_dir(out, {"b.txt": boom})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+    assert (out / "a.txt").read_text() == "a"  # the previous result is untouched
+
+
+def test_readme_starts_with_the_two_commands() -> None:
+    lines = (ROOT / "README.md").read_text().splitlines()
+    assert lines[:4] == [
+        "```bash",
+        "bash scripts/setup.sh && .venv/bin/exo design",
+        "bash scripts/test.sh",
+        "```",
+    ]
+    assert "scripts/test.sh" in (ROOT / ".ci" / "run").read_text()
+
+
+def test_json_form_of_design_data() -> None:
+    from designer.export import jsonable
+
+    data = {"a": np.arange(3), "b": (np.float64(1.5), np.inf, np.nan), "c": np.bool_(True),
+            "d": object(), "e": [np.int64(2), {"f": -np.inf}]}
+    assert jsonable(data) == {"a": [0, 1, 2], "b": [1.5, None, None], "c": True,
+                              "e": [2, {"f": None}]}
+    doc = {"x": 0.1 + 0.2, "y": [1e-300, 3.141592653589793], "hash": "ignored"}
+    h = canonical_hash(doc)
+    again = json.loads(json.dumps(doc, sort_keys=True, indent=2))
+    assert canonical_hash(again) == h  # floats round-trip, so the hash survives a re-read
+    assert canonical_hash({**doc, "hash": "other"}) == h
+    assert canonical_hash({**doc, "x": 0.3}) != h

@@ -1,0 +1,181 @@
+"""The synthesis engine: certificate arithmetic, signs, agreement with a generic formulation,
+stabilisability, the input LMI's drop-and-check, the alpha search and method A."""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from designer.certificate import certify
+from designer.config import parse_config
+from designer.exceptions import DesignDimension, ExoUserError
+from designer.lmi import solve_mu, synthesize
+from designer.model import Model, build_model
+
+RHO = 2.8284
+U_MAX = 250.0
+
+
+def small_model(esas: int = 2, fibres: int = 1, extra: str = "", disturbance: str = "actuator"):
+    text = f"""
+[network]
+fibres = {fibres}
+esas_per_fibre = {esas}
+{extra}
+[performance]
+disturbance_model = "{disturbance}"
+"""
+    return build_model(parse_config(text, "test"))
+
+
+def diagonal_model(b: np.ndarray, bd: np.ndarray, c: np.ndarray, d: float) -> Model:
+    """x' = diag(-1, -2) x + b u + bd w, p = c x + d u; unit scaling (m = k = 1)."""
+    return Model(
+        A=np.diag([-1.0, -2.0]), Bu=b.reshape(2, 1), Bd_all=bd.reshape(2, 1),
+        C=c.reshape(1, 2), D=np.array([[d]]), n_mass=1, disturbance_model="actuator",
+        mass_kg=1.0, stiffness_scale=1.0,
+    )
+
+
+def test_certificate_matches_hand_computation():
+    # P diagonal, K = [0, k]: Acl = diag(-1, -2 - k), M = diag((alpha - 2) p1, (alpha - 4 - 2k) p2)
+    b1, b2, c1, c2, d, k, p1, p2, alpha = 0.5, 1.5, 0.7, 0.3, 0.2, 1.0, 2.0, 0.5, 0.4
+    model = diagonal_model(np.array([0.0, 1.0]), np.array([b1, b2]), np.array([c1, c2]), d)
+    P = np.diag([p1, p2])
+    K = np.array([[0.0, k]])
+    cert = certify(model, [1], [1], alpha, P, K, rho=1.0, u_max=10.0)
+    mu0 = (b1**2 / ((2 - alpha) * p1) + b2**2 / ((4 + 2 * k - alpha) * p2)) / alpha
+    mu1 = c1**2 * p1 + (c2 - d * k) ** 2 * p2
+    assert cert.mu0 == pytest.approx(mu0, rel=1e-12)
+    assert cert.mu1 == pytest.approx(mu1, rel=1e-12)
+    assert cert.mu == pytest.approx(np.sqrt(mu0 * mu1), rel=1e-12)
+    assert cert.input_ratio == pytest.approx(np.sqrt(mu0 * k**2 * p2) / 10.0, rel=1e-12)
+    assert cert.certified, cert.reason
+    assert cert.lmi_max_eig["p_min"] == pytest.approx(p2)
+    assert cert.max_real_eig == pytest.approx(-1.0)
+    # the constants are the smallest ones: the LMIs sit on their boundary
+    assert abs(cert.lmi_max_eig["decay"]) < 1e-12
+    assert abs(cert.lmi_max_eig["output"]) < 1e-12
+    # a u_max below the worst-case input is caught by the input check
+    tight = certify(model, [1], [1], alpha, P, K, rho=1.0, u_max=0.5 * 10.0 * cert.input_ratio)
+    assert not tight.certified and tight.input_ratio == pytest.approx(2.0)
+    assert "input" in tight.reason
+
+
+def test_certificate_rejects_alpha_beyond_the_decay_rate():
+    model = diagonal_model(np.array([0.0, 1.0]), np.array([1.0, 1.0]), np.array([1.0, 0.0]), 0.0)
+    # Acl = diag(-1, -2): no P certifies a decay rate alpha > 2 (M has (alpha - 2) p1 > 0)
+    cert = certify(model, [1], [1], 2.5, np.eye(2), np.zeros((1, 2)), rho=1.0, u_max=1.0)
+    assert not cert.certified and cert.mu == np.inf
+    with pytest.raises(DesignDimension, match="P must be 2 x 2"):
+        certify(model, [1], [1], 0.1, np.eye(3), np.zeros((1, 2)), rho=1.0, u_max=1.0)
+
+
+def test_signs_u_minus_Kx_is_stabilising():
+    model = small_model(2)
+    syn = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX)
+    assert syn.certified, syn.reason
+    eig_cl = np.linalg.eigvals(model.A - model.Bu @ syn.K)
+    assert eig_cl.real.max() < -0.05  # decay alpha certified: Re <= -alpha/2
+    # the opposite sign convention (u = +K x) must not pass
+    flipped = certify(model, [1, 1], [1, 1], 0.1, syn.P, -syn.K, rho=RHO, u_max=U_MAX)
+    assert not flipped.certified
+    assert np.allclose(syn.Y, syn.K @ syn.P, atol=1e-9 * np.abs(syn.Y).max())
+    assert syn.mu == pytest.approx(np.sqrt(syn.mu0 * syn.mu1))
+
+
+def generic_mu(model: Model, gamma: np.ndarray, alpha: float) -> float:
+    """The paper's LMIs written straight from its eq. (SASLINFOPT), unscaled, mu1 = 1, min mu0."""
+    g = np.asarray(gamma, dtype=bool)
+    n = model.n_x
+    B, Bd, C, D = model.Bu[:, g], model.Bd(g.astype(int)), model.C, model.D[:, g]
+    P = cp.Variable((n, n), symmetric=True)
+    Y = cp.Variable((int(g.sum()), n))
+    mu0 = cp.Variable()
+    top = model.A @ P + P @ model.A.T + alpha * P - B @ Y - Y.T @ B.T
+    lmi1 = cp.bmat([[top, Bd], [Bd.T, -alpha * mu0 * np.eye(Bd.shape[1])]])
+    G = C @ P - D @ Y
+    lmi2 = cp.bmat([[-P, G.T], [G, -np.eye(C.shape[0])]])
+    cons = [0.5 * (lmi1 + lmi1.T) << 0, 0.5 * (lmi2 + lmi2.T) << 0, P >> 1e-7 * np.eye(n)]
+    prob = cp.Problem(cp.Minimize(mu0), cons)
+    # CVXOPT: Clarabel was seen to stop 0.4 % short on this unscaled form and call it optimal
+    prob.solve(solver="CVXOPT", kktsolver="robust")
+    assert prob.status == cp.OPTIMAL
+    return float(np.sqrt(mu0.value))
+
+
+def random_network_model(seed: int) -> Model:
+    # unit-order masses and stiffnesses: the unscaled generic formulation is only
+    # trustworthy when positions and velocities are of one size (designer-notes.md)
+    rng = np.random.default_rng(seed)
+    extra = (
+        f"mass_kg = {rng.uniform(0.5, 2.0):.6g}\n"
+        f"k1_N_per_m = {rng.uniform(0.5, 2.0):.6g}\n"
+        f"k2_N_per_m = {rng.uniform(0.5, 2.0):.6g}\n"
+        f"c1_Ns_per_m = {rng.uniform(0.0, 0.1):.6g}\n"
+    )
+    return small_model(3, extra=extra)
+
+
+@pytest.mark.parametrize("solver", ["auto", "CLARABEL", "CVXPY-CVXOPT"])
+def test_solve_mu_agrees_with_generic_formulation(solver):
+    model = random_network_model(7)
+    gamma = np.array([1, 0, 1])
+    ref = generic_mu(model, gamma, 0.12)
+    syn = synthesize(model, gamma, 0.12, rho=RHO, u_max=U_MAX, solver=solver)
+    assert syn.certified, syn.reason
+    assert syn.mu == pytest.approx(ref, rel=1e-3)
+    assert syn.mu <= ref * (1 + 1e-5)  # certified, so never worse than the reference's claim
+    assert syn.mu_solver == pytest.approx(syn.mu, rel=1e-4)
+
+
+def test_scs_point_is_certified_even_if_loose():
+    model = small_model(2)
+    exact = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX)
+    syn = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX, solver="SCS")
+    # whatever SCS reports, the certified mu of its point can only be worse than the optimum
+    if syn.certified:
+        assert syn.mu >= exact.mu * (1 - 1e-6)
+        assert syn.mu == pytest.approx(exact.mu, rel=5e-2)
+    assert syn.record.solver == "SCS"
+
+
+def test_unstabilisable_selection_is_infinite_without_an_sdp():
+    model = small_model(1, fibres=2)  # two uncoupled, undamped fibres of one ESA
+    syn = synthesize(model, [1, 0], 0.1, rho=RHO, u_max=U_MAX)
+    assert syn.mu == np.inf and not syn.certified
+    assert syn.record.stage == "stabilisability" and syn.record.status == "unstabilisable"
+    empty = solve_mu(model, [0, 0], [1, 1], 0.1, rho=RHO, u_max=U_MAX)
+    assert empty.mu == np.inf
+
+
+def test_input_lmi_dropped_then_enforced_when_active():
+    model = small_model(2)
+    free = synthesize(model, [1, 1], 0.15, rho=RHO, u_max=U_MAX)
+    assert not free.input_active and free.input_ratio < 1
+    u_tight = 0.5 * free.input_ratio * U_MAX
+    tight = synthesize(model, [1, 1], 0.15, rho=RHO, u_max=u_tight)
+    assert tight.input_active
+    assert tight.certified, tight.reason
+    assert tight.input_ratio <= 1.0
+    assert tight.mu > free.mu
+
+
+def test_external_disturbance_model_disturbs_every_channel():
+    model = small_model(2, disturbance="external")
+    syn = synthesize(model, [1, 0], 0.1, rho=RHO, u_max=U_MAX)
+    assert syn.disturbed.tolist() == [True, True]
+    assert syn.certified, syn.reason
+
+
+def test_bad_arguments_raise_user_errors():
+    model = small_model(2)
+    with pytest.raises(DesignDimension, match="alpha"):
+        synthesize(model, [1, 1], 0.0, rho=RHO, u_max=U_MAX)
+    with pytest.raises(DesignDimension, match="2 entries"):
+        synthesize(model, [1, 1, 1], 0.1, rho=RHO, u_max=U_MAX)
+    with pytest.raises(DesignDimension, match="disturbance"):
+        solve_mu(model, [1, 1], [0, 0], 0.1, rho=RHO, u_max=U_MAX)
+    with pytest.raises(ExoUserError, match="unknown solver"):
+        synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX, solver="MOSEK")
