@@ -44,6 +44,9 @@ from designer.model import Model, build_model
 
 ALPHA = 0.1
 DEFAULT_EXPONENT = 4.6  # designer-notes.md, generic dense interior point
+# A solve is stopped after this many times the cap in wall time: the cap is on CPU time, and
+# on a shared machine wall time runs several times ahead of it.
+TIMEOUT_FACTOR = 6
 
 
 def network(n_esa: int, family: str) -> tuple[Model, float, float]:
@@ -102,7 +105,7 @@ def fit_exponent(sizes: list[int], times: list[float]) -> float:
     return float(np.polyfit(np.log(sizes), np.log(times), 1)[0])
 
 
-def bench(sizes: list[int], families: list[str], cap: float) -> int:
+def bench(sizes: list[int], families: list[str], cap: float, methods: list[str]) -> int:
     """Run the benchmark table; return the number of uncertified results."""
     bad = 0
     for family in families:
@@ -110,7 +113,7 @@ def bench(sizes: list[int], families: list[str], cap: float) -> int:
         print(f"{'N':>3} {'n_x':>4} {'method':<10} {'wall s':>8} {'cpu s':>8} {'peak MB':>8} "
               f"{'mu':>10} {'cert':>5}  path")
         mus: dict[tuple[int, str], float] = {}
-        for method in ("generic", "structured"):
+        for method in methods:
             done_n: list[int] = []
             done_t: list[float] = []
             for n in sizes:
@@ -122,7 +125,7 @@ def bench(sizes: list[int], families: list[str], cap: float) -> int:
                         print(f"{n:>3} {4 * n:>4} {method:<10} skipped: predicted {predicted:.0f} "
                               f"CPU s > cap {cap:.0f} s (N^{p:.2f} from the sizes above)")
                         continue
-                r = run_one(n, family, method, timeout=3 * cap)
+                r = run_one(n, family, method, timeout=TIMEOUT_FACTOR * cap)
                 if "killed" in r:
                     print(f"{n:>3} {4 * n:>4} {method:<10} stopped: {r['killed']}")
                     continue
@@ -177,12 +180,14 @@ def main(argv: list[str] | None = None) -> int:
                     choices=["paper", "stacked"])
     ap.add_argument("--cap", type=float, default=120.0,
                     help="skip a solve predicted to take longer (s); default 120")
+    ap.add_argument("--methods", nargs="+", default=["generic", "structured"],
+                    choices=["generic", "structured"])
     ap.add_argument("--profile", type=int, metavar="N", help="profile the generic solve")
     args = ap.parse_args(argv)
     if args.profile:
         profile(args.profile)
         return 0
-    bad = bench(args.sizes, args.family, args.cap)
+    bad = bench(args.sizes, args.family, args.cap, args.methods)
     return 1 if bad else 0
 
 

@@ -68,6 +68,7 @@ def alpha_search(
     u_max: float,
     p_min_eig: float = 1e-7,
     solver: str = "auto",
+    per_actuator: bool = False,
     refine_iter: int = 8,
     refine_rtol: float = 1e-3,
     progress: Progress = None,
@@ -83,7 +84,7 @@ def alpha_search(
         The range, 0 < alpha_min < alpha_max.
     points : int
         Grid samples (>= 2), log-spaced because mu varies over decades of alpha.
-    rho, u_max, p_min_eig, solver
+    rho, u_max, p_min_eig, solver, per_actuator
         As in :func:`designer.lmi.solve_mu`.
     refine_iter : int
         Most SDPs spent refining the best bracket (0 disables refinement).
@@ -114,7 +115,7 @@ def alpha_search(
         t0 = time.perf_counter()
         mode = "always" if alpha <= active_below[0] else "auto"
         s = synthesize(model, g, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig, solver=solver,
-                       input_lmi=mode)
+                       input_lmi=mode, per_actuator=per_actuator)
         if s.input_active:
             active_below[0] = max(active_below[0], alpha)
         seen[float(alpha)] = s
@@ -158,7 +159,7 @@ def method_a(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
     d, perf = cfg.design, cfg.performance
     gamma = available_actuators(cfg, model.n_u)
     common = {"rho": perf.rho, "u_max": perf.u_max_N, "p_min_eig": d.p_min_eig,
-              "solver": d.solver}
+              "solver": d.solver, "per_actuator": perf.per_actuator_limit}
     if d.alpha is not None:
         s = synthesize(model, gamma, d.alpha, **common)  # type: ignore[arg-type]
         if progress is not None:

@@ -117,7 +117,8 @@ class Evaluation:
     ``mu`` is the certified value (inf when nothing could be certified), an upper bound on
     g attained by ``synthesis``; ``lower`` is a valid lower bound on g (0 when unknown);
     ``z`` the normalised dual charges of every ESA's disturbance channel (see the module
-    text, item 4), or None.
+    text, item 4), or None; ``solver_calls`` how many solver runs it took (a retry with
+    another solver when the first left no usable dual or no certified point).
     """
 
     inputs: int
@@ -127,6 +128,7 @@ class Evaluation:
     certified: bool
     z: NDArray[np.float64] | None = None
     synthesis: Any = None
+    solver_calls: int = 1
 
 
 # evaluate(inputs, disturbed, bound): ``bound`` says the value serves as a node bound (then
@@ -234,6 +236,7 @@ class SelectionSearch:
         self.progress = progress
         self.nodes = 0
         self.sdps = 0
+        self.solver_calls = 0
         self.memo_hits = 0
         self.log: list[str] = []
         # dominance table: every image of every evaluation
@@ -269,6 +272,7 @@ class SelectionSearch:
             raise _Deadline
         ev = self._evaluate(key[0], key[1], bound)
         self.sdps += 1
+        self.solver_calls += ev.solver_calls
         self.memo[key] = ev
         self._add_images(ev)
         if self.progress is not None:
@@ -616,50 +620,99 @@ def _direct_dual_solve(prob: LmiProblem) -> tuple[SolverResult, Any, float, floa
 DUAL_FEAS_TOL = 1e-5
 
 
+def _cvxpy_dual_solve(prob: LmiProblem, solver: str) -> tuple[SolverResult, Any, float, float]:
+    """The same SDP through cvxpy (CVXOPT with its robust KKT solver, or Clarabel).
+
+    Used when the direct solve leaves no usable dual.  cvxpy's "optimal" means the solver met
+    its tolerances; then its objective is trusted as the bound on nu (the dual feasibility is
+    reported as 0), otherwise it is not (inf).
+    """
+    import cvxpy as cp
+
+    from designer.solvers.cvxpy_model import build
+
+    problem, Pv, Yv, nuv = build(prob)
+    opts: dict[str, Any] = (
+        {"abstol": 1e-7, "reltol": 1e-6, "feastol": 1e-7, "kktsolver": "robust"}
+        if solver == "CVXOPT" else {}
+    )
+    t0 = time.perf_counter()
+    try:
+        problem.solve(solver=solver, **opts)
+        status = "optimal" if problem.status == cp.OPTIMAL else "unknown"
+    except cp.error.SolverError:
+        status = "error"
+    wall = time.perf_counter() - t0
+    stats = problem.solver_stats
+    iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
+    if Pv.value is None or Yv.value is None or nuv.value is None:
+        return SolverResult(None, None, math.nan, status, iters, 1e-7, wall, solver), None, \
+            math.inf, math.inf
+    res = SolverResult(np.asarray(Pv.value), np.asarray(Yv.value), float(nuv.value), status,
+                       iters, 1e-7, wall, f"CVXPY-{solver}")
+    Z = problem.constraints[0].dual_value
+    ok = status == "optimal" and Z is not None
+    return res, (np.asarray(Z) if ok else None), (res.nu if ok else math.inf), \
+        (0.0 if ok else math.inf)
+
+
 def _decay_dual_solve(
     model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
     u_max: float, p_min_eig: float,
-) -> tuple[Synthesis, NDArray[np.float64] | None, float]:
+) -> tuple[Synthesis, NDArray[np.float64] | None, float, int]:
     """The SDP of designer.lmi without the input LMI, keeping the decay LMI's multiplier.
 
     Dropping the input LMI relaxes the problem, so its dual bound is a lower bound for the
-    problem with it.  Returns the certified synthesis (re-solved by :func:`solve_mu` when the
-    input bound turns out active or the solve failed), the dual charges z normalised on W
-    (None when the dual is not usable), and a valid lower bound on mu from the dual objective
-    (0 when none).
+    problem with it.  Tries the direct CVXOPT solve, then cvxpy with CVXOPT's robust KKT
+    solver, then cvxpy with Clarabel, until one gives both a certified point and a usable
+    dual.  Returns the certified synthesis (from :func:`solve_mu` when no attempt certified a
+    point within the input bound), the dual charges z normalised on W (None when no dual was
+    usable), a valid lower bound on mu (0 when none), and the number of solver calls.
     """
     prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
-    res, Z, nu_dual, dinf = _direct_dual_solve(prob)
-    usable = (
-        Z is not None and dinf <= DUAL_FEAS_TOL and 0 < nu_dual < math.inf and res.nu > 0
-        and abs(nu_dual - res.nu) <= REL_TOL * nu_dual
+    attempts: tuple[Callable[[LmiProblem], tuple[SolverResult, Any, float, float]], ...] = (
+        _direct_dual_solve,
+        lambda p: _cvxpy_dual_solve(p, "CVXOPT"),
+        lambda p: _cvxpy_dual_solve(p, "CLARABEL"),
     )
-    mu_lower = 1.0 / math.sqrt(nu_dual) if usable else 0.0
-    z = None
-    if usable:
-        t = model.state_scaling()
-        Bz = model.Bd_all / t[:, None]
-        zz = np.clip(np.einsum("ji,jk,ki->i", Bz, Z, Bz) / alpha, 0.0, None)
-        tot = float(zz[w].sum())
-        if tot > 0:
-            z = zz / tot
-    if res.P is None:
+    syn: Synthesis | None = None
+    z: NDArray[np.float64] | None = None
+    mu_lower = 0.0
+    calls = 0
+    for attempt in attempts:
+        res, Z, nu_dual, dinf = attempt(prob)
+        calls += 1
+        usable = (
+            Z is not None and dinf <= DUAL_FEAS_TOL and 0 < nu_dual < math.inf and res.nu > 0
+            and abs(nu_dual - res.nu) <= REL_TOL * nu_dual
+        )
+        if usable and z is None:
+            mu_lower = 1.0 / math.sqrt(nu_dual)
+            t = model.state_scaling()
+            Bz = model.Bd_all / t[:, None]
+            zz = np.clip(np.einsum("ji,jk,ki->i", Bz, Z, Bz) / alpha, 0.0, None)
+            tot = float(zz[w].sum())
+            if tot > 0:
+                z = zz / tot
+        if syn is None and res.P is not None:
+            P, Y, K = _unscale(model, g, res)
+            cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
+            if cert.certified and cert.input_ratio <= 1.0:
+                rec = SolveRecord("bnb_node", res.solver, res.status, res.iterations,
+                                  res.tolerance, res.wall_s)
+                syn = Synthesis(
+                    inputs=g, disturbed=w, alpha=float(alpha), P=P, Y=Y, K=K, mu=cert.mu,
+                    mu0=cert.mu0, mu1=cert.mu1, lmi_max_eig=cert.lmi_max_eig,
+                    certified=cert.certified, record=rec,
+                    mu_solver=1.0 / math.sqrt(res.nu) if res.nu > 0 else math.inf,
+                    input_active=False, input_ratio=cert.input_ratio, reason=cert.reason,
+                )
+        if syn is not None and z is not None:
+            break
+    if syn is None:
         syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig)
-        return syn, z, mu_lower
-    P, Y, K = _unscale(model, g, res)
-    cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
-    if not cert.certified or cert.input_ratio > 1.0:
-        syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig)
-        return syn, z, mu_lower
-    rec = SolveRecord("bnb_node_bound", "CVXOPT", res.status, res.iterations, res.tolerance,
-                      res.wall_s)
-    syn = Synthesis(
-        inputs=g, disturbed=w, alpha=float(alpha), P=P, Y=Y, K=K, mu=cert.mu, mu0=cert.mu0,
-        mu1=cert.mu1, lmi_max_eig=cert.lmi_max_eig, certified=cert.certified, record=rec,
-        mu_solver=1.0 / math.sqrt(res.nu) if res.nu > 0 else math.inf, input_active=False,
-        input_ratio=cert.input_ratio, reason=cert.reason,
-    )
-    return syn, z, mu_lower
+        calls += 1
+    return syn, z, mu_lower, calls
 
 
 def sdp_evaluator(
@@ -685,11 +738,12 @@ def sdp_evaluator(
             return Evaluation(I, W, math.inf, math.inf, False)
         z = None
         if duals:
-            syn, z, dual_lower = _decay_dual_solve(model, g, w, alpha, rho, u_max, p_min_eig)
+            syn, z, dual_lower, calls = _decay_dual_solve(model, g, w, alpha, rho, u_max,
+                                                          p_min_eig)
         else:
             syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
                            solver=solver)
-            dual_lower = 0.0
+            dual_lower, calls = 0.0, 1
         if syn.record.status == "unstabilisable":
             return Evaluation(I, W, math.inf, math.inf, False, None, syn)
         mu = syn.mu if syn.certified else math.inf
@@ -699,7 +753,7 @@ def sdp_evaluator(
         if syn.record.status == "optimal" and math.isfinite(syn.mu_solver):
             lower = max(lower, min(syn.mu_solver, mu))
         lower *= 1.0 - REL_TOL
-        return Evaluation(I, W, float(mu), float(lower), bool(syn.certified), z, syn)
+        return Evaluation(I, W, float(mu), float(lower), bool(syn.certified), z, syn, calls)
 
     return evaluate
 
@@ -807,6 +861,7 @@ def method_c(
     records = [ev.synthesis.record for ev in search.memo.values() if ev.synthesis is not None]
     details: dict[str, object] = {
         "problem": problem, "alpha": alpha, "nodes": result.nodes, "sdps": result.sdps,
+        "solver_calls": search.solver_calls, "memo_hits": search.memo_hits,
         "lower": result.lower, "upper": result.upper, "gap": result.gap, "proven": proven,
         "wall_s": result.wall_s, "gamma": result.gamma.astype(int).tolist(),
         "symmetry_order": search.group.order, "symmetry_rejected": list(search.group.rejected),

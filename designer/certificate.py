@@ -106,6 +106,7 @@ def certify(
     rho: float,
     u_max: float,
     tol: float = LMI_RTOL,
+    per_actuator: bool = False,
 ) -> Certificate:
     """Certify u = -K x with Lyapunov matrix P at decay rate ``alpha``, in x coordinates.
 
@@ -125,6 +126,9 @@ def certify(
         Bound on ||d(t)||_2 and the allowed ||u(t)||_2.
     tol : float
         Relative tolerance on the boundary LMIs, see the module text.
+    per_actuator : bool
+        Check |u_i| <= u_max for every ESA (worst case mu0 rho^2 (K P K')_ii) instead of
+        ||u||_2 <= u_max; the input LMI is then the worst of the per-ESA LMIs.
 
     Returns
     -------
@@ -167,11 +171,21 @@ def certify(
     decay_lmi = np.block([[M, Bd], [Bd.T, -alpha * mu0 * np.eye(n_d)]])
     output_lmi = np.block([[-mu1 * P, G.T], [G, -np.eye(n_p)]])
     u2r2 = u_max**2 / rho**2
-    input_lmi = np.block([[-u2r2 * P, mu0 * Y.T], [mu0 * Y, -mu0 * np.eye(s)]])
     e_dec, ok_dec = _holds(decay_lmi, tol)
     e_out, ok_out = _holds(output_lmi, tol)
-    e_in, _ = _holds(input_lmi, tol)
-    u_worst2 = mu0 * rho**2 * (_lam_max(Ks @ P @ Ks.T) if s else 0.0)
+    KPK = Ks @ P @ Ks.T
+    if per_actuator:
+        rows = [Y[i:i + 1] for i in range(s)]
+        e_in = max(
+            (_lam_max(np.block([[-u2r2 * P, mu0 * y.T], [mu0 * y, -mu0 * np.eye(1)]]))
+             for y in rows),
+            default=-float(mu0),
+        )
+        u_worst2 = mu0 * rho**2 * (float(np.max(np.diag(KPK))) if s else 0.0)
+    else:
+        input_lmi = np.block([[-u2r2 * P, mu0 * Y.T], [mu0 * Y, -mu0 * np.eye(s)]])
+        e_in, _ = _holds(input_lmi, tol)
+        u_worst2 = mu0 * rho**2 * (_lam_max(KPK) if s else 0.0)
     input_ratio = float(np.sqrt(max(u_worst2, 0.0)) / u_max)
     ok_in = input_ratio <= 1.0 + tol
     reasons = [

@@ -152,7 +152,7 @@ def _infeasible(
 
 def _scaled_problem(
     model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
-    u_max: float, p_min_eig: float, with_input: bool,
+    u_max: float, p_min_eig: float, with_input: bool, per_actuator: bool = False,
 ) -> LmiProblem:
     t = model.state_scaling()
     # x = T z: A_z = T^-1 A T, B_z = T^-1 B, C_z = C T
@@ -166,6 +166,7 @@ def _scaled_problem(
         u2_over_rho2=(INPUT_MARGIN * u_max / rho) ** 2,
         p_min_eig=float(p_min_eig),
         with_input=with_input,
+        per_actuator=per_actuator,
     )
 
 
@@ -192,6 +193,7 @@ def solve_mu(
     p_min_eig: float = 1e-7,
     solver: str = "auto",
     input_lmi: str = "auto",
+    per_actuator: bool = False,
 ) -> Synthesis:
     """The best certified mu for driving ``inputs`` against disturbances on ``disturbed``.
 
@@ -215,6 +217,9 @@ def solve_mu(
         "auto" drops the input LMI and adds it back only if the point violates the bound;
         "always" imposes it from the start (saves the first SDP when the caller knows the
         bound is active, e.g. at neighbouring alphas).
+    per_actuator : bool
+        Bound every |u_i| <= u_max (``performance.per_actuator_limit``) instead of the
+        2-norm ||u|| <= u_max.
 
     Returns
     -------
@@ -243,7 +248,8 @@ def solve_mu(
     cert: Certificate | None = None
     input_active = False
     for with_input in (False, True) if input_lmi == "auto" else (True,):
-        prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input)
+        prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input,
+                               per_actuator)
         res = mod.solve(prob)
         iterations += max(res.iterations, 0)
         wall += res.wall_s
@@ -251,8 +257,11 @@ def solve_mu(
         record = SolveRecord(stage, res.solver, res.status, iterations, res.tolerance, wall)
         if res.P is None or res.status not in SOLUTION_PRESENT:
             return _infeasible(model, g, w, alpha, record, f"solver status {res.status}")
-        P, Y, K = _unscale(model, g, res)
-        cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
+        try:
+            P, Y, K = _unscale(model, g, res)
+        except np.linalg.LinAlgError:
+            return _infeasible(model, g, w, alpha, record, "solver returned a singular P")
+        cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max, per_actuator=per_actuator)
         input_active = with_input
         if cert.input_ratio <= 1.0:
             break
@@ -275,6 +284,7 @@ def synthesize(
     p_min_eig: float = 1e-7,
     solver: str = "auto",
     input_lmi: str = "auto",
+    per_actuator: bool = False,
 ) -> Synthesis:
     """:func:`solve_mu` with the disturbance channels the model's disturbance model implies.
 
@@ -284,5 +294,5 @@ def synthesize(
     g = selection_vector(gamma, model.n_u)
     return solve_mu(
         model, g, disturbed_channels(model, g), alpha, rho=rho, u_max=u_max,
-        p_min_eig=p_min_eig, solver=solver, input_lmi=input_lmi,
+        p_min_eig=p_min_eig, solver=solver, input_lmi=input_lmi, per_actuator=per_actuator,
     )

@@ -150,6 +150,12 @@ def _paper_section(doc: Mapping[str, Any]) -> str:
     method = doc["method"]
     p0 = doc["periods"][0]
     cfg = doc["config"]
+    if len(p0["gamma"]) != len(PAPER_TABLE_I[method][4]):
+        return (
+            "## Differences from the paper\n\n"
+            f"The paper's Table I is for its 8-ESA example; this network has "
+            f"{len(p0['gamma'])} ESAs, so there is no row to compare with.\n"
+        )
     paper = PAPER_TABLE_I[method]
     wall = sum(r.get("wall_s") or 0.0 for r in doc["solver"])
     rows = [
@@ -178,11 +184,15 @@ def _paper_section(doc: Mapping[str, Any]) -> str:
         "of this machine's solver stages, summed.",
     ]
     if sum(p0["gamma"]) != paper[2] and method in ("B", "C"):
+        how = (
+            "the branch and bound proves this count optimal at this alpha and target"
+            if method == "C"
+            else "slicing added ESAs in the SCA's rank order until the target held"
+        )
         notes.append(
             f"Selection size: {sum(p0['gamma'])} ESA(s) here against the paper's {paper[2]}. "
             "Under the `actuator` model a selection also decides where the disturbance enters, "
-            "so fewer ESAs also means fewer disturbance channels; the branch and bound proves "
-            "its count optimal at this alpha and target, which YALMIP's heuristic run did not."
+            f"so fewer ESAs also means fewer disturbance channels; {how}."
         )
     if abs(p0["alpha"] - paper[0]) > 1e-9:
         notes.append(f"alpha = {_fmt(p0['alpha'])} here against the paper's {paper[0]}.")
@@ -290,6 +300,8 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
                 ["saturates at the configured amplitude", smp["saturates"]],
                 ["mu with saturation", smp["mu_saturated"]],
                 ["saturation judged (performance.per_actuator_limit)", smp["saturation_judged"]],
+                ["max |position| in the sampled loop [m]", smp.get("max_abs_position_m")],
+                ["ADC valid window around zero [m]", smp.get("adc_range_m")],
                 ["sampled check ok", smp["ok"]],
             ],
         ),
@@ -302,6 +314,15 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
             "certificate holds for disturbance amplitudes up to "
             f"{_fmt(smp['linear_amplitude_N'])} N, where no ESA saturates. Set "
             "`performance.per_actuator_limit = true` to make this a pass criterion.",
+            "",
+        ]
+    mp, ar = smp.get("max_abs_position_m"), smp.get("adc_range_m")
+    if mp is not None and ar is not None and mp > ar:
+        out += [
+            f"**Note:** in this scenario the coil positions reach {_fmt(mp)} m, beyond the "
+            f"ADC's valid window of +-{_fmt(ar)} m around zero; on the board the firmware "
+            "would report a sensor fault. Lower the disturbance amplitude or recalibrate "
+            "`[firmware.adc]` (metres_per_count).",
             "",
         ]
     if ver.get("reasons"):

@@ -50,7 +50,13 @@ from designer.model import Model
 from designer.switching import PeriodGains, SwitchingReport, check_switching, simulate_schedule
 from designer.thermal import coil_power_W, periodic_rise_matrix, periodic_temperatures
 
-__all__ = ["Candidate", "RotationResult", "design_rotation", "schedule_milp"]
+__all__ = [
+    "Candidate",
+    "RotationResult",
+    "design_rotation",
+    "schedule_feasible",
+    "schedule_milp",
+]
 
 Array = NDArray[np.float64]
 Progress = Callable[[str], None]
@@ -297,6 +303,40 @@ def schedule_milp(
         return None
     z = np.round(res.x).reshape(T, M)
     return float(res.fun), [int(np.argmax(z[j])) for j in range(T)]
+
+
+def schedule_feasible(cands: list[Candidate], picks: list[int], cfg: Config) -> bool:
+    """Whether an assignment meets every schedule constraint, checked directly.
+
+    The reference the MILP is tested and benchmarked against: it walks the infinitely
+    repeated cycle instead of building inequalities.
+    """
+    per = cfg.periods
+    T, n = per.count, len(cands[0].gamma)
+    G = np.array([cands[s].gamma for s in picks], dtype=int)  # T x n
+    for j in range(T):
+        on = {i + 1 for i in np.flatnonzero(G[j])}
+        if j < len(per.forced_off) and on & set(per.forced_off[j]):
+            return False
+        if j < len(per.forced_on) and not set(per.forced_on[j]) <= on:
+            return False
+    seq = np.vstack([G] * (2 * T + per.min_rest + (per.max_consecutive_on or 0) + 2))
+    for i in range(n):
+        col = seq[:, i]
+        if per.max_consecutive_on is not None:
+            m = per.max_consecutive_on
+            for j in range(T):
+                if col[j:j + m + 1].sum() > m:
+                    return False
+        for j in range(T):
+            if col[j] == 1 and col[j + 1] == 0 and col[j + 1:j + per.min_rest + 1].any():
+                return False
+    if per.thermal is not None:
+        heat = np.array([cands[s].heat_W for s in picks])
+        temps = periodic_temperatures(heat, per.length_s, per.thermal)
+        if (temps > per.thermal.limit_C + 1e-9).any():
+            return False
+    return True
 
 
 def _diagnose(cands: list[Candidate], cfg: Config, n: int) -> str:

@@ -65,11 +65,13 @@ class SCAResult:
     """The relaxation's outcome: relaxed Gamma, the SCA history and its records."""
 
     def __init__(
-        self, gamma: Array, mu0: float, objective: float, history: list[float],
-        records: list[SolveRecord], converged: bool,
+        self, gamma: Array, mu2: float, objective: float, history: list[float],
+        records: list[SolveRecord], converged: bool, P: Array | None, Y: Array | None,
     ) -> None:
+        self.P = P  # the last iterate, scaled coordinates, mu0 = 1
+        self.Y = Y
         self.gamma = gamma
-        self.mu0 = mu0
+        self.mu2 = mu2
         self.objective = objective
         self.history = history
         self.records = records
@@ -78,21 +80,24 @@ class SCAResult:
 
 def _sca_problem(
     Az: Array, Bz: Array, Bdz: Array | None, Cz: Array, D: Array, alpha: float, eps: float,
-    weight: float, allowed: NDArray[np.bool_],
-) -> tuple[cp.Problem, dict[str, cp.Variable], dict[str, cp.Parameter]]:
-    """The convexified subproblem, linearisation point as parameters (DPP: compiled once)."""
+    weight: float, allowed: NDArray[np.bool_], u2_over_rho2: float, g0: Array, Y0: Array,
+) -> tuple[cp.Problem, dict[str, cp.Variable]]:
+    """The convexified subproblem linearised at (g0, Y0).
+
+    Built afresh per iteration with the point as constants: cvxpy 1.9's parametrised (DPP)
+    canonicalisation of this problem raised inside its COO backend at n_x = 32.
+    """
     n, m = Bz.shape
     n_p = Cz.shape[0]
     P = cp.Variable((n, n), symmetric=True)
     Y = cp.Variable((m, n))
     g = cp.Variable(m)
-    mu0 = cp.Variable(nonneg=True)
+    mu1 = cp.Variable(nonneg=True)
     G = cp.diag(g)
-    # linearisation points of the concave parts and their (precomputed) outer products
-    Wd0 = cp.Parameter((n, m))
-    Kd0 = cp.Parameter((n, n), symmetric=True)
-    Wo0 = cp.Parameter((n + n_p, m))
-    Ko0 = cp.Parameter((n + n_p, n + n_p), symmetric=True)
+    # linearisation points of the concave parts and their outer products
+    Wd0, Wo0 = _points(Bz, D, n_p, g0, Y0)
+    Kd0 = Wd0 @ Wd0.T
+    Ko0 = Wo0 @ Wo0.T
 
     # decay: s = -1, U = B Gamma, V = Y': convex W_c = B Gamma - Y', concave W_v = B Gamma + Y'
     Wc = Bz @ G - Y.T
@@ -103,7 +108,7 @@ def _sca_problem(
     n_d = Bd.shape[1]
     decay = cp.bmat([
         [top, -Bd, SQRT_HALF * Wc],
-        [-Bd.T, alpha * mu0 * np.eye(n_d), np.zeros((n_d, m))],
+        [-Bd.T, alpha * np.eye(n_d), np.zeros((n_d, m))],
         [SQRT_HALF * Wc.T, np.zeros((m, n_d)), np.eye(m)],
     ])
     # output: s = +1, U = [0; D Gamma], V = [Y'; 0]
@@ -112,32 +117,29 @@ def _sca_problem(
     Woc = U + V
     Wov = U - V
     lin_o = Wo0 @ Wov.T + Wov @ Wo0.T - Ko0
-    S = cp.bmat([[P - eps * np.eye(n), P @ Cz.T], [Cz @ P, np.eye(n_p)]])
+    S = cp.bmat([[P - eps * np.eye(n), P @ Cz.T], [Cz @ P, mu1 * np.eye(n_p)]])
     output = cp.bmat([[S + 0.5 * lin_o, SQRT_HALF * Woc], [SQRT_HALF * Woc.T, np.eye(m)]])
+    # the paper's input LMI bounds Y itself (not Gamma Y); it is what keeps g_i < 1 from being
+    # free: without it g_i -> 0 with Y_i -> inf leaves every product Gamma Y unchanged
+    inp = cp.bmat([[u2_over_rho2 * P, Y.T], [Y, np.eye(m)]])
     cons = [
         0.5 * (decay + decay.T) >> 0,
         0.5 * (output + output.T) >> 0,
+        0.5 * (inp + inp.T) >> 0,
         g >= 0,
         g <= allowed.astype(float),
     ]
-    prob = cp.Problem(cp.Minimize(mu0 + weight * cp.sum(g)), cons)
-    return prob, {"P": P, "Y": Y, "g": g, "mu0": mu0}, {
-        "Wd0": Wd0, "Kd0": Kd0, "Wo0": Wo0, "Ko0": Ko0}
+    prob = cp.Problem(cp.Minimize(mu1 + weight * cp.sum(g)), cons)
+    return prob, {"P": P, "Y": Y, "g": g, "mu1": mu1}
 
 
-def _set_point(
-    par: dict[str, cp.Parameter], Bz: Array, D: Array, n_p: int, g0: Array, Y0: Array,
-) -> None:
-    n = Bz.shape[0]
-    m = Bz.shape[1]
+def _points(Bz: Array, D: Array, n_p: int, g0: Array, Y0: Array) -> tuple[Array, Array]:
+    """The concave parts' factors W_v at (g0, Y0): decay B G0 + Y0', output [0; D G0] - [Y0'; 0]."""
+    n, m = Bz.shape
     Wd0 = Bz * g0[None, :] + Y0.T
     U0 = np.vstack([np.zeros((n, m)), D * g0[None, :]])
     V0 = np.vstack([Y0.T, np.zeros((n_p, m))])
-    Wo0 = U0 - V0
-    par["Wd0"].value = Wd0
-    par["Kd0"].value = 0.5 * ((Wd0 @ Wd0.T) + (Wd0 @ Wd0.T).T)
-    par["Wo0"].value = Wo0
-    par["Ko0"].value = 0.5 * ((Wo0 @ Wo0.T) + (Wo0 @ Wo0.T).T)
+    return Wd0, U0 - V0
 
 
 def sca_relaxation(
@@ -149,8 +151,10 @@ def sca_relaxation(
     weight: float,
     max_iter: int,
     tol: float,
+    rho: float,
+    u_max: float,
     p_min_eig: float = 1e-7,
-    solver: str = "CLARABEL",
+    solver: str = "CVXOPT",
     progress: Progress = None,
 ) -> SCAResult:
     """Algorithm 1 of the paper on the relaxed problem, started at a feasible synthesis.
@@ -170,7 +174,9 @@ def sca_relaxation(
     max_iter, tol : int, float
         Stopping rule: |L_k - L_{k-1}| < tol |L_{k-1}|, or max_iter subproblems.
     solver : str
-        A cvxpy conic solver name for the subproblems.
+        A cvxpy conic solver name for the subproblems.  CVXOPT by default: with Clarabel the
+        SCA values were seen to rise between iterations (0.0126 -> 0.0171 on a 3-ESA chain),
+        which the theory excludes, so its points were inaccurate.
 
     Returns
     -------
@@ -182,16 +188,19 @@ def sca_relaxation(
     Cz = model.C * t[None, :]
     D = model.D
     Bdz = None if model.disturbance_model == "actuator" else model.Bd_all / t[:, None]
-    prob, var, par = _sca_problem(Az, Bz, Bdz, Cz, D, alpha, p_min_eig, weight, allowed)
     g0 = allowed.astype(float)
-    Y0 = start.Y * (1.0 / t)[None, :]  # Y_x = Y_z T
+    # the start rescaled to mu0 = 1 ((P, Y, mu0, mu1) -> (sP, sY, mu0/s, s mu1), s = mu0);
+    # Y_x = Y_z T
+    Y0 = start.mu0 * start.Y * (1.0 / t)[None, :]
     history: list[float] = []
     records: list[SolveRecord] = []
     converged = False
-    mu0 = start.mu0
+    mu1 = start.mu**2
+    P_last: Array | None = None
     for k in range(max_iter):
-        _set_point(par, Bz, D, Cz.shape[0], g0, Y0)
         t0 = time.perf_counter()
+        prob, var = _sca_problem(
+            Az, Bz, Bdz, Cz, D, alpha, p_min_eig, weight, allowed, (u_max / rho) ** 2, g0, Y0)
         try:
             prob.solve(solver=solver)
             status = STATUS_MAP.get(prob.status, "unknown")
@@ -208,7 +217,8 @@ def sca_relaxation(
         L = float(prob.value)
         g0 = np.clip(np.asarray(var["g"].value, dtype=float), 0.0, 1.0)
         Y0 = np.asarray(var["Y"].value, dtype=float)
-        mu0 = float(var["mu0"].value)
+        P_last = np.asarray(var["P"].value, dtype=float)
+        mu1 = float(var["mu1"].value)
         history.append(L)
         if progress is not None:
             progress(f"SCA {k + 1}: L = {L:.6g}, Gamma = {np.round(g0, 3).tolist()} "
@@ -217,7 +227,8 @@ def sca_relaxation(
             converged = True
             break
     objective = history[-1] if history else float("nan")
-    return SCAResult(g0, mu0, objective, history, records, converged)
+    return SCAResult(g0, mu1, objective, history, records, converged, P_last,
+                     Y0 if P_last is not None else None)
 
 
 def _scalar_cost(s: Synthesis, weight: float) -> float:
@@ -236,7 +247,7 @@ def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
     d, perf = cfg.design, cfg.performance
     alpha = float(d.alpha) if d.alpha is not None else PAPER_ALPHA_B
     common = {"rho": perf.rho, "u_max": perf.u_max_N, "p_min_eig": d.p_min_eig,
-              "solver": d.solver}
+              "solver": d.solver, "per_actuator": perf.per_actuator_limit}
     allowed = available_actuators(cfg, model.n_u)
     records: list[SolveRecord] = []
     start = synthesize(model, allowed, alpha, **common)  # type: ignore[arg-type]
@@ -249,9 +260,11 @@ def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
     if progress is not None:
         progress(f"method B: alpha = {alpha:.6g}, full actuation mu^2 = {start.mu2:.6g}")
     t0 = time.perf_counter()
+    sca_solver = "CVXOPT" if d.solver in ("auto", "CVXOPT") else d.solver
     sca = sca_relaxation(
         model, alpha, start, allowed, weight=d.actuator_weight, max_iter=d.sca_max_iter,
-        tol=d.sca_tol, p_min_eig=d.p_min_eig, progress=progress,
+        tol=d.sca_tol, rho=perf.rho, u_max=perf.u_max_N, p_min_eig=d.p_min_eig,
+        solver=sca_solver, progress=progress,
     )
     sca_wall = time.perf_counter() - t0
     records.extend(sca.records)
@@ -299,6 +312,10 @@ def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
         half_report = {"gamma": half.astype(int).tolist(), "mu2": float("inf"),
                        "certified": False, "meets_target": False}
     spread = float(gamma[allowed].max() - gamma[allowed].min()) if allowed.any() else 0.0
+    # relative to the largest value: the relaxation shrinks every g_i together towards the
+    # level where the input LMI on Y binds, so only the relative differences rank anything
+    top_g = float(gamma[allowed].max()) if allowed.any() else 0.0
+    spread_rel = spread / top_g if top_g > 0 else 0.0
     U_star = _scalar_cost(chosen, d.actuator_weight)
     details: dict[str, object] = {
         "alpha": alpha,
@@ -313,18 +330,19 @@ def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
         "sca_iterations": len(sca.history),
         "sca_converged": sca.converged,
         "sca_wall_s": sca_wall,
-        "relaxed_mu0": sca.mu0,
+        "relaxed_mu2": sca.mu2,
         "slices": slices,
         "half_rule": half_report,
         "gamma_spread": spread,
-        "informative": spread > 0.05,
+        "gamma_spread_rel": spread_rel,
+        "informative": spread_rel > 0.1,
         "note": (
             "L_u* is the SCA value: an upper bound on the relaxed optimum L* (each subproblem "
             "restricts the relaxation), not a lower bound on it nor on the binary optimum; "
             "L_star_estimate repeats it as the best available estimate of L*. U* is certified."
         ),
     }
-    lower = float(np.sqrt(max(sca.mu0, 0.0)))
+    lower = float(np.sqrt(max(sca.mu2, 0.0)))
     return MethodResult(
         method="B", synthesis=chosen, lower=lower, upper=chosen.mu,
         gap=max(chosen.mu - lower, 0.0), curve=[(alpha, chosen.mu)], records=records,

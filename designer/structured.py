@@ -12,12 +12,21 @@ time), so halving the state dimension divides the work by ~32.  The reductions
   antisymmetric half-size SDP.
 
 Every reduction is checked on the numbers and refused when a condition fails; the problem
-is then solved as one block (``record.stage`` says which path ran).  Two more exact savings
-apply everywhere: the input LMI and P >= eps I are first dropped and only added back when the
-point violates them (the relaxed optimum is an upper bound on nu, so a point that satisfies
-them is optimal for the full problem), and the SDP is built directly as sparse conic data for
-CVXOPT, without cvxpy.  The answer is certified in x coordinates by
-:func:`designer.certificate.certify`, whatever the solver said.
+is then solved as one block (``record.stage`` says which path ran).  Exact savings that apply
+everywhere, reductions or not:
+
+* the SDP is built directly as sparse conic data (:mod:`designer.structured_conic`), and
+  CVXOPT's Newton systems are solved by :mod:`designer.structured_kkt`, which forms the
+  Schur complement from that sparse data instead of CVXOPT's dense rank-k^2 update;
+* the input LMI and P >= eps I are first dropped and only added back when the point
+  violates them (the relaxed optimum is an upper bound on nu, so a point that satisfies
+  them is optimal for the full problem);
+* the certificate is also tried with the best Lyapunov matrix for the solver's gain
+  (:func:`_polish`), which removes the slack the solver's tolerance leaves in P; the smaller
+  certified mu is kept, both from :func:`designer.certificate.certify` in x coordinates.
+
+The answer is certified whatever the solver said.  When no reduction applies and
+``fallback="generic"``, the problem goes to :func:`designer.lmi.solve_mu` unchanged.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from designer.certificate import Certificate, certify
@@ -129,6 +139,33 @@ def _unscaled(model: Model, g: NDArray[np.bool_], t: Array, Pz: Array, Yz: Array
     return P, Y, K
 
 
+def _polish(model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, K: Array,
+            t: Array, *, rho: float, u_max: float
+            ) -> tuple[tuple[Array, Array], Certificate] | None:
+    """The best Lyapunov matrix for the gain K, certified: a cheaper, tighter certificate.
+
+    For a fixed K the smallest mu0 mu1 over P is reached at P ~ X, the solution of
+    Acl_a X + X Acl_a' + W W' = 0 (Acl_a = A - B K + alpha/2 I): the decay LMI's Schur
+    complement is P >= X / (alpha mu0), so mu0 mu1 >= lambda_max(Ccl X Ccl') / alpha, with
+    equality on the boundary.  X is computed with W W' + delta I (delta 1e-9 relative) so
+    that M < 0 strictly, in scaled coordinates, by one Bartels-Stewart solve (O(n^3)).  The
+    interior point's P is accurate only to its tolerance, and the certificate charges every
+    bit of slack in M to mu0; this P takes the slack out.  Returns None when Acl_a is not
+    Hurwitz.
+    """
+    Acl = model.A - model.Bu[:, g] @ K[g, :]
+    Az = Acl * t[None, :] / t[:, None] + 0.5 * alpha * np.eye(model.n_x)
+    if np.max(np.linalg.eigvals(Az).real) >= 0:
+        return None
+    Wz = model.Bd_all[:, w] / t[:, None]
+    Q = Wz @ Wz.T
+    Q += 1e-9 * max(float(np.linalg.norm(Q, 2)), 1e-300) * np.eye(model.n_x)
+    Xz = sla.solve_continuous_lyapunov(Az, -Q)
+    P = t[:, None] * (0.5 * (Xz + Xz.T)) * t[None, :]
+    cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
+    return (P, K @ P), cert
+
+
 def _check(alpha: float, rho: float, u_max: float, p_min_eig: float) -> None:
     for label, value in (("alpha", alpha), ("rho", rho), ("u_max", u_max),
                          ("p_min_eig", p_min_eig)):
@@ -215,6 +252,11 @@ def solve_mu_structured(
             continue  # the relaxation left P too close to singular: impose P >= eps I
         out = _unscaled(model, g, t, Pz, Yz)
         cert = certify(model, g, w, alpha, out[0], out[2], rho=rho, u_max=u_max)
+        polished = _polish(model, g, w, alpha, out[2], t, rho=rho, u_max=u_max)
+        if polished is not None and polished[1].certified and (
+                not cert.certified or polished[1].mu < cert.mu):
+            (P_l, Y_l), cert = polished
+            out = (P_l, Y_l, out[2])
         if cert.input_ratio <= 1.0:
             break
     stage = label + ("+input" if joint else "")

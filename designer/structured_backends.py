@@ -1,11 +1,12 @@
-"""Hand the direct conic data of :mod:`designer.structured_conic` to CVXOPT or SCS.
+"""Hand the direct conic data of :mod:`designer.structured_conic` to CVXOPT.
 
-Thin adapters: they translate the LMIs into each library's cone format, call the library and
-report what it said.  They never judge the point; the caller certifies it from P and K.
-Why two: CVXOPT's interior point is accurate but forms a dense Schur complement of the
-m = O(n^2) variables (cost ~ m^2 k^2 per iteration); SCS factors the sparse map once and each
-iteration costs eigendecompositions of the LMI blocks, so it is the one that reaches 128
-states, at a looser tolerance whose effect the certificate measures.
+A thin adapter: it translates the LMIs into CVXOPT's cone format, calls ``conelp`` (with the
+sparse Schur-complement KKT solver of :mod:`designer.structured_kkt` by default) and reports
+what it said.  It never judges the point; the caller certifies it from P and K.
+
+Measured and not kept: SCS on the same direct data needed 16,000-23,000 iterations and
+18-29 s at 32 states for eps 1e-5..1e-6 and its points failed the certificate (M not < 0);
+SDPA (sdpa-python) took 5.6 s at 32 states, no faster than CVXOPT.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from threadpoolctl import threadpool_limits
 
 from designer.structured_conic import ConicData
 
-__all__ = ["BackendResult", "solve_cvxopt", "solve_scs"]
+__all__ = ["BackendResult", "solve_cvxopt"]
 
 Array = NDArray[np.float64]
 
@@ -36,7 +37,6 @@ class BackendResult:
     tolerance: float
     wall_s: float
     solver: str
-    warm: dict[str, Array] | None = None
 
 
 def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, kkt: str = "sparse") -> BackendResult:
@@ -60,8 +60,12 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, kkt: str = "sparse") -> 
     h = np.concatenate([lmi.F0 for lmi in data.lmis])
     Gc = cvxopt.spmatrix(G.data.tolist(), G.row.tolist(), G.col.tolist(), size=G.shape)
     dims = {"l": 0, "q": [], "s": [lmi.k for lmi in data.lmis]}
-    opts = {"show_progress": False, "abstol": tol, "reltol": 1e-6, "feastol": tol,
-            "maxiters": 100}
+    # the sparse KKT solver's Newton steps floor the dual residual near 1e-7 (it forms H as
+    # a product, not a Gram), so it stops at feasibility 1e-6: the certificate, not the
+    # solver's residual, decides what the point is worth
+    feastol = max(tol, 1e-6) if kkt == "sparse" else tol
+    opts = {"show_progress": False, "abstol": tol, "reltol": 1e-6, "feastol": feastol,
+            "maxiters": 60}
     kktsolver: Any = "chol"
     if kkt == "sparse":
         kktsolver = sparse_schur_kktsolver([(-lmi.F).tocsc() for lmi in data.lmis], dims["s"])
@@ -79,66 +83,4 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, kkt: str = "sparse") -> 
               "dual infeasible": "unbounded"}.get(sol["status"], "unknown")
     x = None if sol["x"] is None else np.array(sol["x"]).ravel()
     return BackendResult(x, status, int(sol["iterations"]), tol, wall, "CVXOPT-direct")
-
-
-def _svec_rows(k: int) -> tuple[NDArray[np.int64], Array]:
-    """Rows of vec(M) that SCS's svec reads (lower triangle by column) and their weights."""
-    cols, rows = np.triu_indices(k)
-    idx = rows + cols * k
-    w = np.where(rows == cols, 1.0, np.sqrt(2.0))
-    return idx, w
-
-
-def solve_scs(
-    data: ConicData,
-    eps: float = 1e-7,
-    *,
-    max_iters: int = 200_000,
-    time_limit_s: float = 0.0,
-    warm: dict[str, Array] | None = None,
-) -> BackendResult:
-    """Solve with SCS (direct sparse LDL of its KKT matrix, factored once).
-
-    Parameters
-    ----------
-    data : ConicData
-    eps : float
-        eps_abs = eps_rel.
-    max_iters, time_limit_s : int, float
-        Stop rules (``time_limit_s`` 0: none).
-    warm : dict, optional
-        ``x``, ``y``, ``s`` of an earlier solve of data with the same shapes (an alpha sweep).
-    """
-    import scs
-
-    A_rows = []
-    b_parts = []
-    for lmi in data.lmis:
-        idx, w = _svec_rows(lmi.k)
-        S = sp.diags(w) @ lmi.F.tocsr()[idx, :]
-        A_rows.append(-S)
-        b_parts.append(w * lmi.F0[idx])
-    A = sp.vstack(A_rows, format="csc")
-    b = np.concatenate(b_parts)
-    cone = {"s": [lmi.k for lmi in data.lmis]}
-    settings = {"eps_abs": eps, "eps_rel": eps, "max_iters": max_iters, "verbose": False,
-                "acceleration_lookback": 10}
-    if time_limit_s > 0:
-        settings["time_limit_secs"] = time_limit_s
-    t0 = time.perf_counter()
-    solver = scs.SCS({"A": A, "b": b, "c": data.c}, cone, **settings)
-    if warm is not None:
-        sol = solver.solve(warm_start=True, x=warm["x"], y=warm["y"], s=warm["s"])
-    else:
-        sol = solver.solve()
-    wall = time.perf_counter() - t0
-    info = sol["info"]
-    raw = str(info["status"])
-    status = "optimal" if raw == "solved" else (
-        "optimal_inaccurate" if raw == "solved_inaccurate" else
-        "infeasible" if "infeasible" in raw else "unbounded" if "unbounded" in raw else "unknown"
-    )
-    x = None if sol["x"] is None or not np.all(np.isfinite(sol["x"])) else np.asarray(sol["x"])
-    return BackendResult(x, status, int(info["iter"]), eps, wall, "SCS-direct",
-                         {"x": sol["x"], "y": sol["y"], "s": sol["s"]})
 

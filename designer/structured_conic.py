@@ -10,9 +10,9 @@ The problem (scaled coordinates, mu1 = 1, nu = 1/mu0) is the one of :mod:`design
 
 with one nu shared by all subsystems.  One subsystem is the generic problem; several arise
 when :mod:`designer.structured_symmetry` has proved the problem block diagonal.  Why build it
-by hand: cvxpy's canonicalisation is cheap here, but going direct lets the same data feed
-CVXOPT (interior point, accurate) and SCS (first order, whose factorisation of this very sparse
-map is cheap at 128 states), and lets one subsystem's P, Y be read back without cvxpy.
+by hand: the same data then serve every reduced block without cvxpy, and the sparse LMI map
+(a handful of entries per variable) is what :mod:`designer.structured_kkt` exploits to form
+the interior point's Schur complement cheaply.
 
 Each LMI is a sparse affine map x -> F0 + F x onto the column-major ``vec`` of a symmetric
 matrix, with x = [svec-free lower triangle of each P_i, vec(Y_i) column-major, ..., nu].

@@ -45,19 +45,24 @@ def _sym_from_lower(v: Array, k: int) -> Array:
     return L + np.tril(M, -1).T
 
 
-def _vxv_columns(Gk: sp.csc_matrix, V: Array, cols: slice) -> Array:
-    """vec(V mat(G_j) V) for the columns j in ``cols``, as a dense (k^2, ncols) array."""
-    k = V.shape[0]
-    sub = Gk[:, cols]
+def _stacked_blocks(Gk: sp.csc_matrix, k: int, cols: slice) -> sp.csr_matrix:
+    """[X_1; X_2; ...] (k*ncols x k), X_j = mat(G_j) for the columns in ``cols``; fixed data."""
+    sub = Gk[:, cols].tocoo()
     nc = sub.shape[1]
-    # stack the columns as k x k blocks side by side: [X_1, X_2, ...] (k x k*nc), sparse
-    coo = sub.tocoo()
-    r, c = coo.row % k, coo.row // k
-    Xcat = sp.csr_matrix((coo.data, (r, c + coo.col * k)), shape=(k, k * nc))
-    VX = np.asarray((Xcat.T @ V).T)  # V [X_1 ... X_nc], since V is symmetric
-    VX = VX.reshape(k, nc, k)  # [a, j, b] = (V X_j)_{ab}
-    VXV = np.einsum("ajb,bc->jca", VX, V, optimize=True)  # [j, c, a] = (V X_j V)_{ac}
-    return VXV.reshape(nc, k * k).T
+    a, b = sub.row % k, sub.row // k
+    return sp.csr_matrix((sub.data, (sub.col * k + a, b)), shape=(k * nc, k))
+
+
+def _vxv_rows(Xstack: sp.csr_matrix, V: Array) -> Array:
+    """vec(V X_j V) for the stacked X_j, as the rows of a dense (ncols, k^2) array.
+
+    X_j and V are symmetric, so V X_j V is too and its row-major flattening is its
+    column-major vec: the batched product comes out in the layout needed, without copies.
+    """
+    k = V.shape[0]
+    nc = Xstack.shape[0] // k
+    XV = np.asarray(Xstack @ V).reshape(nc, k, k)
+    return np.matmul(V, XV).reshape(nc, k * k)
 
 
 def sparse_schur_kktsolver(
@@ -82,16 +87,20 @@ def sparse_schur_kktsolver(
     """
     GT = [Gk.T.tocsr() for Gk in G_blocks]
     m = G_blocks[0].shape[1]
+    # the column chunks of each block and their stacked k x k pieces, built once
+    chunks: list[list[tuple[slice, sp.csr_matrix]]] = []
+    for Gk, k in zip(G_blocks, sizes, strict=True):
+        step = max(1, int(CHUNK_BYTES // (8 * k * k)))
+        cols = [slice(a, min(m, a + step)) for a in range(0, m, step)]
+        chunks.append([(c, _stacked_blocks(Gk, k, c)) for c in cols])
 
     def factor(W: dict[str, Any]) -> Callable[[Any, Any, Any], None]:
         rti = [np.array(r) for r in W["rti"]]
         Vs = [R @ R.T for R in rti]
         H = np.zeros((m, m))
-        for Gk, GkT, V, k in zip(G_blocks, GT, Vs, sizes, strict=True):
-            step = max(1, int(CHUNK_BYTES // (8 * k * k)))
-            for start in range(0, m, step):
-                cols = slice(start, min(m, start + step))
-                H[:, cols] += GkT @ _vxv_columns(Gk, V, cols)
+        for GkT, V, pieces in zip(GT, Vs, chunks, strict=True):
+            for cols, Xstack in pieces:
+                H[:, cols] += GkT @ _vxv_rows(Xstack, V).T
         H = 0.5 * (H + H.T)
         chol = _robust_cholesky(H)
 
@@ -103,8 +112,9 @@ def sparse_schur_kktsolver(
             return out
 
         def solve(x: Any, y: Any, z: Any) -> None:
-            zv = np.array(z).ravel()
-            bx = np.array(x).ravel()
+            zbuf, xbuf = _view(z), _view(x)
+            zv = zbuf.copy()
+            bx = xbuf.copy()
             Zs = []
             off = 0
             rhs = bx.copy()
@@ -124,8 +134,8 @@ def sparse_schur_kktsolver(
                 Rk = (Gk @ ux).reshape((k, k), order="F") - Zk
                 out[off:off + k * k] = (R.T @ Rk @ R).reshape(-1, order="F")
                 off += k * k
-            x[:] = _as_cvx(ux)
-            z[:] = _as_cvx(out)
+            xbuf[:] = ux
+            zbuf[:] = out
 
         return solve
 
@@ -152,7 +162,6 @@ def _robust_cholesky(H: Array) -> tuple[Array, bool]:
     raise ArithmeticError("Schur complement is not positive definite")
 
 
-def _as_cvx(v: Array) -> Any:
-    import cvxopt
-
-    return cvxopt.matrix(np.ascontiguousarray(v, dtype=float), (v.size, 1))
+def _view(v: Any) -> Array:
+    """A writable numpy view of a dense CVXOPT column (no copy: this runs every Newton step)."""
+    return np.frombuffer(memoryview(v), dtype=float)

@@ -225,6 +225,7 @@ def reduce_problem(A: Array, B: Array, W: Array, C: Array, D: Array, n_mass: int
     notes: list[str] = []
     identical = mirrored = 0
     group_of_key: list[int] = []
+    blocks_of_key: list[list[int]] = []
     for gi, (xs, us, ws) in enumerate(groups):
         Ag = A[np.ix_(xs, xs)]
         Bg = B[np.ix_(xs, us)]
@@ -242,7 +243,7 @@ def reduce_problem(A: Array, B: Array, W: Array, C: Array, D: Array, n_mass: int
                 break
         if match is not None:
             identical += 1
-            first = [b for b in blocks if b.label.startswith(f"group {match}")]
+            first = [blocks[i] for i in blocks_of_key[match]]
             xs0, us0, _ = groups[group_of_key[match]]
             for b in first:
                 # same data in the same order: reuse the halves with this group's embedding
@@ -251,21 +252,24 @@ def reduce_problem(A: Array, B: Array, W: Array, C: Array, D: Array, n_mass: int
             continue
         keys.append((Ag, Bg, Wg, Hg))
         group_of_key.append(gi)
+        blocks_of_key.append([])
         Cg, Dg = _group_output(C, D, xs, us, Hg)
         halves, why = (_mirror(Ag, Bg, Wg, Hg, n_mass, xs) if mirror
                        else (None, "mirror not requested"))
         if halves is None:
             notes.append(f"group {gi} ({xs.size} states): no mirror split: {why}")
             subsystems.append(Subsystem(Ag, Bg, Wg, Cg, Dg))
-            blocks.append(Block(len(subsystems) - 1, Qg, Rg, f"group {len(keys) - 1}"))
+            blocks_of_key[-1].append(len(blocks))
+            blocks.append(Block(len(subsystems) - 1, Qg, Rg, f"group {gi}"))
             continue
         mirrored += 1
         for sign, (Qx, Ru, Vw) in zip("+-", halves, strict=True):
             Ch, Dh = _compress(Cg @ Qx, Dg @ Ru)
             sub = Subsystem(Qx.T @ Ag @ Qx, Qx.T @ Bg @ Ru, Qx.T @ Wg @ Vw, Ch, Dh)
             subsystems.append(sub)
+            blocks_of_key[-1].append(len(blocks))
             blocks.append(Block(len(subsystems) - 1, Qg @ Qx, Rg @ Ru,
-                                f"group {len(keys) - 1} mirror {sign}"))
+                                f"group {gi} mirror {sign}"))
         notes.append(f"group {gi} ({xs.size} states): mirror split into "
                      f"{halves[0][0].shape[1]} + {halves[1][0].shape[1]} states")
     return Reduction(subsystems, blocks, len(groups), identical, mirrored, notes)

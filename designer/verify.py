@@ -265,7 +265,9 @@ class SampledCheck:
     force range: its ``mu_saturated`` is reported, and judged only when the design was asked
     to respect the per-actuator limit (``performance.per_actuator_limit``), because the L-inf
     certificate speaks of the linear loop; ``linear_amplitude_N`` is the disturbance
-    amplitude up to which no ESA saturates.
+    amplitude up to which no ESA saturates.  ``max_abs_position_m`` (linear run) against
+    ``adc_range_m`` (the firmware's valid ADC window around zero) says whether the sensors
+    would stay in range; informative, since the firmware treats leaving it as a fault.
     """
 
     rate_hz: float
@@ -281,6 +283,8 @@ class SampledCheck:
     saturates: bool
     mu_saturated: float
     saturation_judged: bool
+    max_abs_position_m: float
+    adc_range_m: float
     ok: bool
 
     def to_json(self) -> dict[str, Any]:
@@ -327,13 +331,17 @@ def check_sampled(
         mu_sat = float(np.max(sat_trace.norm("p"))) / perf.rho
         saturates = sat_trace.saturated
         lin_amp = amp * f_max / max_dem if max_dem > 0 else inf
+        max_pos = float(np.max(np.abs(lin.x[:, : model.n_mass])))
         traces = {"linear": lin, "saturated": sat_trace}
     else:
-        mu_s = max_dem = mu_sat = lin_amp = inf
+        mu_s = max_dem = mu_sat = lin_amp = max_pos = inf
         saturates = True
     margin = 1.0 - mu_s / mu if mu > 0 else -inf
     deviation = mu_s / mu_continuous_sim - 1.0 if mu_continuous_sim > 0 else inf
     judged = perf.per_actuator_limit
+    a = fw.adc
+    adc_range = min(a.zero_count - a.valid_min_count, a.valid_max_count - a.zero_count)
+    adc_range *= a.metres_per_count
     ok = radius < 1 and margin >= -tol
     if judged:
         ok = ok and mu_sat <= mu * (1 + tol)
@@ -351,6 +359,8 @@ def check_sampled(
         saturates=bool(saturates),
         mu_saturated=mu_sat,
         saturation_judged=judged,
+        max_abs_position_m=max_pos,
+        adc_range_m=adc_range,
         ok=bool(ok),
     )
     return check, traces

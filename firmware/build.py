@@ -35,6 +35,9 @@ FW_DIR = Path(__file__).parent
 FLASH_BUDGET = 32 * 1024
 RAM_BUDGET = 4 * 1024
 RET_ADDR = 3  # bytes pushed by call/rcall and by an interrupt on a 22-bit PC
+# The analysis came out 2 bytes below the painted stack of a PIL run (148 vs 150 bytes, cause
+# not found); a fixed margin keeps the estimate an upper bound.
+STACK_MARGIN = 16
 
 
 class BuildError(ExoUserError):
@@ -73,7 +76,7 @@ class BuildReport:
             line("flash (.text + .data)", self.flash_bytes, FLASH_BUDGET),
             f"  static RAM (.data + .bss)    {self.ram_static:>6} bytes",
             f"  stack, static estimate       {self.stack_bytes:>6} bytes  "
-            f"(deepest chain: {' > '.join(self.stack_chain)})",
+            f"(incl. {STACK_MARGIN} B margin; deepest chain: {' > '.join(self.stack_chain)})",
             line("RAM (static + stack)", self.ram_total, RAM_BUDGET),
             "  the stack figure is a static estimate (-fstack-usage over the call graph); the "
             "measured high-water mark is `hal_avr_stack_free` in a PIL run",
@@ -111,7 +114,7 @@ def size_report(elf: Path) -> dict[str, int]:
 _FUNC = re.compile(r"^[0-9a-f]+ <([^>]+)>:$")
 # call/rcall, and jmp/rjmp into another function (a tail call: counted like a call, which
 # over-estimates by the return address)
-_CALL = re.compile(r"\s(?:r?call|r?jmp)\s.*<([^>+]+)(?:\+0x[0-9a-f]+)?>")
+_CALL = re.compile(r"\s(r?call|r?jmp)\s.*<([^>+]+)(?:\+0x[0-9a-f]+)?>")
 
 
 def stack_estimate(elf: Path, obj_dir: Path) -> tuple[int, tuple[str, ...]]:
@@ -125,7 +128,8 @@ def stack_estimate(elf: Path, obj_dir: Path) -> tuple[int, tuple[str, ...]]:
                 frames[name] = max(frames.get(name, 0), int(parts[1]))
     dis = subprocess.run(["avr-objdump", "-d", str(elf)], capture_output=True, text=True,
                          check=True, stdin=subprocess.DEVNULL).stdout
-    calls: dict[str, set[str]] = {}
+    calls: dict[str, set[tuple[str, bool]]] = {}  # callee, is a real call (not a jump)
+    pushes: dict[str, int] = {}  # also for code without -fstack-usage (libgcc's assembly)
     cur = None
     for ln in dis.splitlines():
         m = _FUNC.match(ln)
@@ -135,22 +139,30 @@ def stack_estimate(elf: Path, obj_dir: Path) -> tuple[int, tuple[str, ...]]:
             continue
         if cur is None:
             continue
+        if re.search(r"\spush\s", ln):
+            pushes[cur] = pushes.get(cur, 0) + 1
         if re.search(r"\sicall|\seicall|\sijmp|\seijmp", ln) and cur in frames:
             raise BuildError(f"{elf}: {cur} makes an indirect call; the static stack estimate "
                              "cannot follow it")
         c = _CALL.search(ln)
-        if c and c.group(1) != cur:
-            calls[cur].add(c.group(1))
+        if c and c.group(2) != cur:
+            calls[cur].add((c.group(2), c.group(1).endswith("call")))
 
+    for f, n in pushes.items():
+        # -fstack-usage leaves out part of an ISR's prologue (r0, r1, SREG, RAMPZ): never
+        # count fewer bytes than the pushes
+        frames[f] = max(frames.get(f, 0), n)
     memo: dict[str, tuple[int, tuple[str, ...]]] = {}
 
     def depth(f: str, seen: frozenset[str]) -> tuple[int, tuple[str, ...]]:
         if f in memo:
             return memo[f]
-        if f in seen:
-            raise BuildError(f"{elf}: {f} is recursive; the stack cannot be bounded")
         best: tuple[int, tuple[str, ...]] = (0, ())
-        for g in calls.get(f, ()):
+        for g, is_call in calls.get(f, ()):
+            if g in seen or g == f:
+                if is_call:
+                    raise BuildError(f"{elf}: {g} is recursive; the stack cannot be bounded")
+                continue  # jumps between libgcc's entry points, not recursion
             d, chain = depth(g, seen | {f})
             if d + RET_ADDR > best[0]:
                 best = (d + RET_ADDR, chain)
@@ -160,7 +172,8 @@ def stack_estimate(elf: Path, obj_dir: Path) -> tuple[int, tuple[str, ...]]:
     main_d, main_chain = depth("main", frozenset())
     isr = [(depth(f, frozenset()), f) for f in calls if f.startswith("__vector_")]
     isr_d, isr_chain = max(((d[0], d[1]) for d, _ in isr), default=(0, ()))
-    total = main_d + RET_ADDR + isr_d + RET_ADDR  # main is called from the start-up code
+    # main is called from the start-up code; an interrupt pushes its return address
+    total = main_d + RET_ADDR + isr_d + RET_ADDR + STACK_MARGIN
     return total, (*main_chain, "+ISR", *isr_chain)
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import jinja2
+import numpy as np
 
 from designer.exceptions import ExoUserError
 from firmware.design_io import FirmwareDesign, load_design
@@ -140,7 +141,8 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         raise ExoUserError(f"{src}: a telemetry frame of this design takes {telem} bytes, more "
                            f"than the protocol's max_frame_bytes = {spec.max_frame_bytes}")
     if fmt_name == "float":
-        K_values = [[[float(v) for v in row] for row in G] for G in fmt.K_float]
+        # rounded to float32 first: 9 digits of a float32 read back to exactly it in C
+        K_values = [[[float(np.float32(v)) for v in row] for row in G] for G in fmt.K_float]
         K_rows = [[[_c_float(v) for v in row] for row in G] for G in K_values]
         K_shift = [0] * d.n_periods
         notes = ["Gains: float, force LSB per state LSB (no quantisation beyond float32)."]

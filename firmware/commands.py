@@ -33,6 +33,14 @@ def _build(args: argparse.Namespace) -> int:
     rep, _gen = build(args.design, args.out, pil=args.pil, sil=not args.no_sil)
     print(rep.text())
     print(f"  hex: {rep.hex}")
+    if args.pil:
+        from firmware.measure import measure_avr
+
+        m = measure_avr(rep.elf, Path(args.out) / "measure", ms=200)
+        print(f"  simavr, {m.steps} control steps (sensors unserved: safe-state path): cycles "
+              f"min {m.min_cycles} median {m.median_cycles} max {m.max_cycles} of "
+              f"{16_000_000 // _gen.design.firmware['control_rate_hz']} per period; painted "
+              f"stack used {m.stack_used} bytes")
     if rep.sil_lib:
         print(f"  SIL library: {rep.sil_lib}")
     if not rep.ok():

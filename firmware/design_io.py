@@ -164,6 +164,11 @@ def parse_design(doc: Any, source: str = "design.json", check_hash: bool = True)
         if actual != h:
             raise r.fail("hash", f"is {h[:16]}..., but the content hashes to {actual[:16]}...",
                          "the file was edited after `exo design` wrote it; re-run `exo design`")
+    ver = doc.get("verification")
+    if isinstance(ver, dict) and ver.get("passed") is False:
+        raise r.fail("verification.passed", "is false: the designer's own verification failed",
+                     "fix the design (see the verification section of design.json); the "
+                     "firmware is generated only from verified designs")
     model = r.obj(doc, "model", "")
     n_x = r.integer(model, "n_x", "model", 2, 32)
     n_u = r.integer(model, "n_u", "model", 1, 9)

@@ -7,6 +7,7 @@ waits on stdin when no board answers, so it runs with stdin closed and a timeout
 
 from __future__ import annotations
 
+import contextlib
 import os
 import selectors
 import shlex
@@ -125,6 +126,9 @@ def _run_watched(cmd: list[str], timeout_s: float) -> tuple[int, str, bool]:
             out += chunk
             fatal = any(f in out.decode(errors="replace").lower() for f in _FATAL)
     timed_out = False
+    if not fatal:  # stdout can reach EOF a moment before avrdude exits: give it the time left
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
     if proc.poll() is None:
         proc.kill()
         timed_out = not fatal

@@ -180,11 +180,14 @@ def quantise(d: FirmwareDesign, pwm_top: int) -> FixedFormat:
     est_a = est_q16(d.est_alpha, "estimator alpha")
     est_b = est_q16(d.est_beta * pos_lsb / (Ts * vel_lsb), "estimator beta / Ts (in LSB)")
     # duty = (|u| * gain + offset) >> shift; at |u| = FORCE_LIMIT the duty must be TOP.
+    # gain < 2^16 so that the product is one 16x16 -> 32 multiply on the AVR (unsigned:
+    # FORCE_LIMIT * 65535 + offset < 2^32), the shift a compile-time constant.
     denom = d.force_per_volt * d.supply_voltage
     g = force_lsb * pwm_top / denom
     o = (-d.force_offset * pwm_top / denom) if d.compensate_offset else 0.0
     shift = 30
-    while shift > 1 and (FORCE_LIMIT * g + abs(o) + 1) * 2**shift + 2**shift > INT32_MAX:
+    while shift > 1 and (round(g * 2**shift) > 0xFFFF
+                         or (FORCE_LIMIT * g + abs(o) + 1) * 2**shift >= 2**32):
         shift -= 1
     return FixedFormat(
         pos_shift=pos_shift, pos_lsb=pos_lsb, vel_lsb=vel_lsb, force_lsb=force_lsb,

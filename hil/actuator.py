@@ -53,9 +53,7 @@ class ActuatorModel:
         table = np.zeros((2, self.top + 1))
         for level in (0, 1):
             table[level] = self._map(self.voltage(duty, np.full_like(duty, level), 1))
-        self._table = table.ravel()
-        self._stride = self.top + 1
-        self._idx = np.zeros(8, dtype=np.intp)
+        self._table = table
         self._zero = np.zeros(8)
 
     @property
@@ -88,11 +86,7 @@ class ActuatorModel:
 
         Direction levels must be 0 or 1 and duties 0..TOP (the SIL API's contract).
         """
-        idx = self._idx
-        idx[:] = direction
-        idx *= self._stride
-        idx += duty
-        np.take(self._table, idx, out=out)
+        out[:] = self._table[direction, duty]
 
     def force_fast(
         self, duty: NDArray[np.int16], direction: NDArray[np.uint8], enable: int
@@ -103,8 +97,4 @@ class ActuatorModel:
         """
         if not enable:
             return self._zero
-        idx = self._idx
-        idx[:] = direction
-        idx *= self._stride
-        idx += duty
-        return self._table[idx]
+        return self._table[direction, duty]

@@ -123,7 +123,7 @@ def _run(args: argparse.Namespace) -> int:
             amplitude=args.amplitude,
             faults=faults,
             disturbance=args.disturbance,
-            plots=not args.no_plots,
+            plots=not args.no_plots, copy_design=args.design is None,
         )
         if args.pty:
             return _run_pty(design_path, options, args, build, Path(tmp))
@@ -156,6 +156,11 @@ def _run_pty(
 
     if not args.speed > 0:
         raise DesignFileError(f"--speed must be positive, got {args.speed}")
+    if any(f.kind == "heartbeat_loss" for f in options.faults):
+        raise DesignFileError(
+            "--fault heartbeat_loss does nothing with --pty: the host sends the heartbeats; "
+            "stop the host daemon to lose them"
+        )
     design = load_design(design_path)
     duration = options.duration_s if options.duration_s is not None else design.t_end_s
     n_ticks = round(duration * design.control_rate_hz)

@@ -64,20 +64,20 @@ def _model(design: SilDesign) -> Model:
         D=design.D,
         n_mass=design.n_mass,
         disturbance_model=design.disturbance_model,
-        mass_kg=float(design.raw["config"]["network"]["mass_kg"]),
+        mass_kg=1.0,  # used only by Model.state_scaling, which the simulation does not call
         stiffness_scale=1.0,
     )
 
 
 def _gains(design: SilDesign) -> AlphaBeta:
-    est = design.raw["estimator"]
-    a, b = float(est["alpha"]), float(est["beta"])
+    a, b = design.est_alpha, design.est_beta
+    pole = float(np.sqrt(1.0 - a))
     return AlphaBeta(
         alpha=a,
         beta=b,
-        rate_hz=float(est["rate_hz"]),
-        bandwidth_hz=float(design.raw["config"]["firmware"]["estimator_bandwidth_hz"]),
-        pole=float(np.sqrt(1.0 - a)),
+        rate_hz=design.est_rate_hz,
+        bandwidth_hz=-np.log(pole) * design.est_rate_hz / (2 * np.pi),  # lambda = e^{-2 pi f Ts}
+        pole=pole,
     )
 
 
@@ -105,7 +105,6 @@ def reference(
         amplitude=amplitude,
         omega=design.disturbance_omega,
         force_limit=design.max_force if saturate else None,
-        adc_quantum=None,
     )
 
 
@@ -150,7 +149,6 @@ def error_budget(design: SilDesign, fmt: Any, ref: SampledTrace) -> ErrorBudget:
         deviation being bounded, which is far smaller than the signals).
     """
     n = design.n_mass
-    est = design.raw["estimator"]
     Ts = design.Ts
     eta = design.adc.metres_per_count / 2
     xmax = 2 * np.max(np.abs(ref.xhat), axis=0) + eta
@@ -164,9 +162,9 @@ def error_budget(design: SilDesign, fmt: Any, ref: SampledTrace) -> ErrorBudget:
         return abs(_const_value(c) - true)
 
     tsv_true = Ts * fmt.vel_lsb / fmt.pos_lsb
-    b_true = float(est["beta"]) * fmt.pos_lsb / (Ts * fmt.vel_lsb)
+    b_true = design.est_beta * fmt.pos_lsb / (Ts * fmt.vel_lsb)
     d_tsv = const_err(fmt.est_tsv, tsv_true)  # pos LSB per vel LSB
-    d_a = const_err(fmt.est_a, float(est["alpha"]))
+    d_a = const_err(fmt.est_a, design.est_alpha)
     d_b = const_err(fmt.est_b, b_true)
     # two roundings (prediction, correction), one LSB each, plus the constants' errors
     xi_pos = 2 * fmt.pos_lsb + d_tsv * float(np.max(vmax)) / fmt.vel_lsb * fmt.pos_lsb + d_a * rmax
@@ -179,7 +177,7 @@ def error_budget(design: SilDesign, fmt: Any, ref: SampledTrace) -> ErrorBudget:
     # The firmware primes its estimator at the first tick with x_hat = y, v_hat = 0, where the
     # reference updates from zero (x_hat = a y): with y the ADC reading of x = 0, the two
     # differ once by (1 - a) |eta|.
-    prime = (1.0 - float(est["alpha"])) * eta
+    prime = (1.0 - design.est_alpha) * eta
     return ErrorBudget(
         eta_m=eta,
         prime_pos_m=prime,
@@ -309,7 +307,6 @@ def replay(design: SilDesign, sil: SilTrace, fmt: Any, n_ticks: int) -> Replay:
     n = min(n_ticks, sil.x.shape[0])
     n_m = design.n_mass
     gains = _gains(design)
-    est = design.raw["estimator"]
     Ts = design.Ts
     cal = design.adc
     counts = sil.adc[:n][:, list(cal.channels)].astype(float)
@@ -333,7 +330,7 @@ def replay(design: SilDesign, sil: SilTrace, fmt: Any, n_ticks: int) -> Replay:
     tsv_true = Ts * fmt.vel_lsb / fmt.pos_lsb
     d_tsv = abs(_const_value(fmt.est_tsv) - tsv_true)
     d_a = abs(_const_value(fmt.est_a) - a)
-    b_true = float(est["beta"]) * fmt.pos_lsb / (Ts * fmt.vel_lsb)
+    b_true = design.est_beta * fmt.pos_lsb / (Ts * fmt.vel_lsb)
     d_b = abs(_const_value(fmt.est_b) - b_true)
     vmax = float(np.max(np.abs(fw[:, n_m:]))) + fmt.vel_lsb
     r_fw = np.max(np.abs(y[1:] - (fw[:-1, :n_m] + Ts * fw[:-1, n_m:]))) if n > 1 else 0.0

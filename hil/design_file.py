@@ -76,6 +76,9 @@ class SilDesign:
     t_end_s: float
     heartbeat_timeout_ms: int
     telemetry_decimation: int
+    est_alpha: float
+    est_beta: float
+    est_rate_hz: float
 
     @property
     def n_x(self) -> int:
@@ -244,6 +247,9 @@ def parse_design(doc: dict[str, Any], source: str = "design.json") -> SilDesign:
         telemetry_decimation=int(
             _number(doc, "firmware.telemetry_decimation", source, positive=True)
         ),
+        est_alpha=_number(doc, "estimator.alpha", source, positive=True),
+        est_beta=_number(doc, "estimator.beta", source, positive=True),
+        est_rate_hz=_number(doc, "estimator.rate_hz", source, positive=True),
     )
 
 

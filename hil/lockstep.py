@@ -71,8 +71,9 @@ class SilTrace:
 
     ``x`` is the plant state at t_k (before the tick's force acts), ``force`` the force held
     over [t_k, t_k + Ts); ``x_hat``, ``u`` are the firmware's integers after tick k
-    (convert with :attr:`scales`); ``frames`` are the decoded UART frames with the tick after
-    which they were sent.
+    (convert with :attr:`scales`); ``period`` is the firmware's own value after tick k, which
+    names the period tick k + 1 uses (the firmware rotates last in its tick); ``frames`` are
+    the decoded UART frames with the tick after which they were sent.
     """
 
     t: Array
@@ -201,6 +202,7 @@ class Lockstep:
         self.plant.reset()
         self.k = 0
         self.fw.reset(RESET_POWER_ON)
+        self._read_period()
         out = self._take_uart(-1)
         if not self.scales:
             raise SilCheckError(
@@ -208,6 +210,18 @@ class Lockstep:
                 "follow firmware/protocol/protocol.toml"
             )
         return out
+
+    def _use_period(self, period: int) -> None:
+        """Apply the disturbance channels of ``period`` (the design's disturbance model)."""
+        if period != self._period and 0 <= period < len(self.design.gammas):
+            self._period = period
+            self.plant.set_disturbance(
+                self.design.disturbance_amplitude * self.design.disturbance_mask(period)
+            )
+
+    def _read_period(self) -> None:
+        """The period the firmware will use at its next tick (after a boot)."""
+        self._next_period = int(self.fw.read_state().period[0])
 
     def _inject(self, faults: list[Fault]) -> None:
         for f in faults:
@@ -222,8 +236,10 @@ class Lockstep:
             elif f.kind == "table_corruption":
                 self.fw.corrupt_table(f.byte_index)
                 self.fw.reset(RESET_POWER_ON)
+                self._read_period()
             elif f.kind == "watchdog":
                 self.fw.reset(RESET_WATCHDOG)
+                self._read_period()
 
     def step(self, host_rx: bytes = b"") -> bytes:
         """Run tick k: faults, ADC, host bytes, firmware tick, outputs, plant; return UART out.
@@ -265,12 +281,10 @@ class Lockstep:
         force = self._F[k]
         if self._en[k]:
             self.act.force_into(self._duty[k], self._dir[k], force)
-        period = self._per[k]
-        if period != self._period and period < len(self.design.gammas):
-            self._period = int(period)
-            plant.set_disturbance(
-                self.design.disturbance_amplitude * self.design.disturbance_mask(self._period)
-            )
+        # The firmware rotates at the end of its tick, so the period it reports after tick k
+        # is the one tick k + 1 uses; this tick ran with the one reported after tick k - 1.
+        self._use_period(self._next_period)
+        self._next_period = int(self._per[k])
         out = self._take_uart(k)
         self._x[k] = plant.x
         plant.step(force)

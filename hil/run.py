@@ -50,6 +50,7 @@ class SilOptions:
     faults: tuple[Fault, ...] = ()
     disturbance: str = "exact"
     plots: bool = True
+    copy_design: bool = False  # also write the design.json run into the output folder
 
 
 @dataclass
@@ -145,7 +146,7 @@ def run_sil(
         report=report,
     )
     if out_dir is not None:
-        result.files = _write(result, out_dir, options)
+        result.files = _write(result, out_dir, options, design_path)
     return result
 
 
@@ -207,7 +208,13 @@ def _check(
         rep = replay(design, trace, build.fmt, horizon)
         report["replay"] = dataclasses.asdict(rep)
         checks["firmware_arithmetic_within_rounding"] = {"applies": True, "ok": rep.ok}
-        if dev.saturated:
+        if options.noise_std_m > 0:
+            checks["deviation_within_bound"] = {
+                "applies": False,
+                "why": "Gaussian sensor noise has no bound; the firmware-arithmetic check, "
+                "which replays the noisy readings, still applies",
+            }
+        elif dev.saturated:
             checks["deviation_within_bound"] = {
                 "applies": False,
                 "why": "an ESA saturated: the loops are not linear and the l1 bound does not "
@@ -246,7 +253,9 @@ def _check(
     return report
 
 
-def _write(result: SilResult, out_dir: Path, options: SilOptions) -> list[Path]:
+def _write(
+    result: SilResult, out_dir: Path, options: SilOptions, design_path: Path
+) -> list[Path]:
     from hil.trace_io import atomic_outputs, trace_writers
 
     extra: dict[str, Array] = {}
@@ -256,6 +265,9 @@ def _write(result: SilResult, out_dir: Path, options: SilOptions) -> list[Path]:
     writers["sil_report.json"] = lambda p: p.write_text(
         json.dumps(result.report, indent=2, default=float)
     )
+    if options.copy_design:
+        text = Path(design_path).read_text()
+        writers["design.json"] = lambda p: p.write_text(text)
     if options.plots:
         from hil.plots import plot_run
 

@@ -50,6 +50,7 @@ def atomic_outputs(out_dir: Path, writers: dict[str, Callable[[Path], None]]) ->
 def trace_columns(trace: SilTrace, p_norm: NDArray[np.float64]) -> dict[str, NDArray]:
     """The trace as named columns (SI units), in CSV order."""
     cols: dict[str, NDArray] = {
+        "tick": np.arange(trace.t.shape[0]),
         "t_s": trace.t,
         "micros": trace.micros,
         "period": trace.period,

@@ -29,7 +29,7 @@ that the daemon can hold it and decode it (:meth:`FrameDecoder.complete`) once i
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from host.cobs import cobs_decode, cobs_encode, max_encoded_size
@@ -62,6 +62,7 @@ class LinkCounters:
     segment: int = 0
     lost: int = 0
     seq_restart: int = 0
+    resync: int = 0
     rx_bytes: int = 0
 
     @property
@@ -92,7 +93,6 @@ class Frame:
     payload: bytes = b""
     complete: bool = True
     version: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class FrameEncoder:
@@ -263,18 +263,38 @@ class CobsDeframer:
     Empty pieces (two delimiters in a row, which a sender may use to resynchronise) are ignored.
     A piece longer than the largest valid encoding is dropped as one ``length`` rejection
     without being buffered further, so that garbage without zeros cannot grow memory.
+
+    After :meth:`reset` (the port was just opened) the first piece may be the tail of a frame
+    sent before anyone listened. It is passed on only if it is a whole valid frame (COBS and
+    CRC); otherwise it is dropped and counted as ``resync``, not as a rejection, because it
+    says nothing about the link's quality.
     """
 
     def __init__(self, counters: LinkCounters, max_frame_bytes: int) -> None:
         self.counters = counters
         self._limit = max_encoded_size(max_frame_bytes)
+        self._min = 8 + CRC_BYTES
         self._buf = b""
         self._skipping = False
+        self._first = False
 
     def reset(self) -> None:
-        """Drop a partial piece (after a reconnect it belongs to a stream that ended)."""
+        """Start over on a freshly opened port: drop a partial piece, resync on the first."""
         self._buf = b""
         self._skipping = False
+        self._first = True
+
+    def _first_piece(self, piece: bytes) -> bytes | None:
+        self._first = False
+        raw = cobs_decode(piece) if len(piece) <= self._limit else None
+        if (
+            raw is None
+            or len(raw) < self._min
+            or _CRC.unpack_from(raw, len(raw) - CRC_BYTES)[0] != crc32(raw[:-CRC_BYTES])
+        ):
+            self.counters.resync += 1
+            return None
+        return raw
 
     def feed(self, data: bytes) -> list[bytes]:
         """Consume bytes; return the raw frames completed by them (valid COBS, unchecked CRC)."""
@@ -286,8 +306,14 @@ class CobsDeframer:
         for piece in pieces:
             if self._skipping:
                 self._skipping = False
+                self._first = False
                 continue
             if not piece:
+                continue
+            if self._first:
+                first = self._first_piece(piece)
+                if first is not None:
+                    out.append(first)
                 continue
             if len(piece) > self._limit:
                 c.length += 1
@@ -298,7 +324,7 @@ class CobsDeframer:
             else:
                 out.append(raw)
         if len(self._buf) > self._limit:
-            if not self._skipping:
+            if not self._skipping and not self._first:
                 c.length += 1
                 self._skipping = True
             self._buf = b""

@@ -77,7 +77,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
     send = sub.add_parser("send", help="send a command to the board through the running daemon")
     send.add_argument(
-        "command",
+        "send_command",
+        metavar="command",
         choices=list(COMMANDS),
         help="start, stop, period N, auto, hold, ping, decimation N",
     )
@@ -141,37 +142,38 @@ def _ask(args: argparse.Namespace, body: dict[str, Any], timeout: float = 10.0) 
 
 
 def _send(args: argparse.Namespace) -> int:
-    arg = COMMANDS[args.command][1]
+    name = args.send_command
+    arg = COMMANDS[name][1]
     if arg is not None and args.value is None:
-        raise ExoUserError(
-            f"`exo host send {args.command}` needs a number: exo host send {args.command} N"
-        )
+        raise ExoUserError(f"`exo host send {name}` needs a number: exo host send {name} N")
     if arg is None and args.value is not None:
-        raise ExoUserError(f"`exo host send {args.command}` takes no argument (got {args.value})")
-    body: dict[str, Any] = {"op": "send", "command": args.command}
+        raise ExoUserError(
+            f"`exo host send {args.send_command}` takes no argument (got {args.value})"
+        )
+    body: dict[str, Any] = {"op": "send", "command": args.send_command}
     if args.value is not None:
         body["value"] = args.value
     reply = _ask(args, body)
     if args.json:
         print(json.dumps(reply, indent=2, sort_keys=True))
     if not reply.get("ok"):
-        print(f"exo host send {args.command}: {reply.get('error')}", file=sys.stderr)
+        print(f"exo host send {args.send_command}: {reply.get('error')}", file=sys.stderr)
         return 1
     frame = reply["reply"]
     if not args.json:
         if frame["type"] == "pong":
             print(
-                f"{args.command}: pong token {frame['fields']['token']:#010x} "
+                f"{args.send_command}: pong token {frame['fields']['token']:#010x} "
                 f"({reply['rtt_ms']:.1f} ms)"
             )
         else:
             print(
-                f"{args.command}: {reply['result']} (ack of seq {frame['fields']['command_seq']}, "
+                f"{name}: {reply['result']} (ack of seq {frame['fields']['command_seq']}, "
                 f"{reply['rtt_ms']:.1f} ms)"
             )
     if reply.get("result", "ok") != "ok":
         print(
-            f"exo host send {args.command}: the firmware answered {reply['result']}",
+            f"exo host send {args.send_command}: the firmware answered {reply['result']}",
             file=sys.stderr,
         )
         return 1
@@ -237,9 +239,13 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _status(args: argparse.Namespace) -> int:
-    from host.view import render_line
+    from host.view import rates, render_line
 
     reply = _ask(args, {"op": "status"})
     snap = reply["status"]
-    print(json.dumps(snap, indent=2, sort_keys=True) if args.json else render_line(snap, {}))
+    print(
+        json.dumps(snap, indent=2, sort_keys=True)
+        if args.json
+        else render_line(snap, rates(None, snap))
+    )
     return 0

@@ -161,8 +161,9 @@ class ControlServer:
 
     def close(self) -> None:
         """Stop serving and remove the socket file."""
-        self._server.shutdown()
+        if self._thread.is_alive():  # shutdown() would wait forever on a loop never started
+            self._server.shutdown()
+            self._thread.join(timeout=2.0)
         self._server.server_close()
-        self._thread.join(timeout=2.0)
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()

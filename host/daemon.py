@@ -154,6 +154,9 @@ class Daemon:
         self._last_info_req = -1e9
         self._last_heartbeat = -1e9
         self._last_stats = time.monotonic()
+        #: frames/s per type (and ``rx_bytes``/s) over the last stats interval
+        self.rates: dict[str, float] = {}
+        self._rate_base: dict[str, int] = {}
         self._last_view = -1e9
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -277,7 +280,7 @@ class Daemon:
             except LinkLost as exc:
                 self._link_down(str(exc))
         if now - self._last_stats >= self.options.stats_interval:
-            self._last_stats = now
+            self._update_rates(now)
             self._event("stats", self._stats())
         if self.log is not None:
             self.log.maybe_flush(now)
@@ -564,6 +567,13 @@ class Daemon:
             "link_up": self.up,
         }
 
+    def _update_rates(self, now: float) -> None:
+        dt = now - self._last_stats
+        self._last_stats = now
+        counts = {**self.type_counts, "rx_bytes": self.counters.rx_bytes}
+        self.rates = {k: (v - self._rate_base.get(k, 0)) / dt for k, v in counts.items()}
+        self._rate_base = counts
+
     def _frame_dict(self, frame: Frame) -> dict[str, Any]:
         return {
             "type": frame.name,
@@ -589,6 +599,7 @@ class Daemon:
             "reconnects": self.reconnects,
             "counters": self.counters.as_dict(),
             "frames": dict(self.type_counts),
+            "rates": dict(self.rates),
             "info": to_jsonable(self.info) if self.info else None,
             "telemetry": self._frame_dict(self.telemetry) if self.telemetry else None,
             "telemetry_dt_us": self.telemetry_dt_us,

@@ -93,6 +93,10 @@ class DeviceEmulator:
         self.auto = True
         self.fault = 0
         self.telemetry_enabled = True
+        #: when False, commands are received (and recorded) but not answered
+        self.answer_commands = True
+        #: when False, ``get_info`` goes unanswered (a firmware still booting)
+        self.answer_info = True
         self.sent: list[SentFrame] = []
         self.received: list[Frame] = []
         self.dropped_bytes = 0
@@ -247,6 +251,8 @@ class DeviceEmulator:
         self.received.append(frame)
         results = self.spec.results
         name, f = frame.name, frame.fields
+        if not self.answer_commands or (name == "get_info" and not self.answer_info):
+            return
         if name == "ping":
             self.send_frame("pong", {"token": f["token"]})
             return

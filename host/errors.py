@@ -13,6 +13,7 @@ __all__ = [
     "LinkError",
     "LinkLost",
     "LogExists",
+    "LogPathError",
     "ProtocolSpecError",
 ]
 
@@ -35,3 +36,7 @@ class LogExists(ExoUserError, FileExistsError):
 
 class DaemonNotRunning(ExoUserError, ConnectionError):
     """No daemon answers on the control socket."""
+
+
+class LogPathError(ExoUserError, OSError):
+    """The log named by ``--log`` cannot be created where it was asked for."""

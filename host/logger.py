@@ -30,13 +30,14 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
 from host.codec import Frame
-from host.errors import LogExists
+from host.errors import LogExists, LogPathError
 from host.spec import FieldSpec, ProtocolSpec
 
 __all__ = ["CSV_COLUMNS", "FrameLog", "frame_schema", "log_paths", "to_jsonable"]
@@ -97,6 +98,13 @@ _EVENT_SCHEMA = {
         "event": {"type": "string"},
         "data": {"type": "object"},
     },
+}
+
+
+_STATS_SCHEMA = {
+    "title": "exo.stats",
+    "description": "link counters (see docs/protocol.md), once a second",
+    "type": "object",
 }
 
 
@@ -172,7 +180,9 @@ class FrameLog:
                     "pass another --log name or move the old one away"
                 )
             if not path.parent.is_dir():
-                raise LogExists(f"--log {base}: directory {path.parent} does not exist; create it")
+                raise LogPathError(
+                    f"--log {base}: directory {path.parent} does not exist; create it first"
+                )
         self.flush_interval = flush_interval
         self.fsync_interval = fsync_interval
         self._csv_file = _BatchFile(self.csv_path)
@@ -193,33 +203,29 @@ class FrameLog:
         self.closed = False
         self.flush()
 
-    def _channel(self, topic: str, schema_name: str, schema: dict[str, Any]) -> int:
+    def _channel(self, topic: str, schema_name: str, schema: Callable[[], dict[str, Any]]) -> int:
         cid = self._channels.get(topic)
         if cid is None:
             sid = self._mcap.register_schema(
-                name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()
+                name=schema_name, encoding="jsonschema", data=json.dumps(schema()).encode()
             )
             cid = self._mcap.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self._channels[topic] = cid
         return cid
 
     def frame(self, frame: Frame) -> None:
-        """Record one accepted frame."""
-        data = to_jsonable(frame.fields)
+        """Record one accepted frame (the fields are serialised once, for both files)."""
+        data = json.dumps(to_jsonable(frame.fields), separators=(",", ":"))
         self._csv.writerow(
-            (
-                f"{frame.rx_time:.6f}",
-                "frame",
-                frame.name,
-                frame.seq,
-                frame.timestamp_us,
-                json.dumps(data, separators=(",", ":")),
-            )
+            (f"{frame.rx_time:.6f}", "frame", frame.name, frame.seq, frame.timestamp_us, data)
         )
-        msg = {"host_time_s": frame.rx_time, "seq": frame.seq, "timestamp_us": frame.timestamp_us}
-        msg.update(data)
+        head = (
+            f'{{"host_time_s":{frame.rx_time!r},"seq":{frame.seq},'
+            f'"timestamp_us":{frame.timestamp_us}'
+        )
+        msg = head + ("}" if data == "{}" else "," + data[1:])
         cid = self._channel(
-            f"/exo/{frame.name}", f"exo.{frame.name}", frame_schema(self.spec, frame.name)
+            f"/exo/{frame.name}", f"exo.{frame.name}", lambda: frame_schema(self.spec, frame.name)
         )
         t_ns = int(frame.rx_time * 1e9)
         self._mcap.add_message(
@@ -227,7 +233,7 @@ class FrameLog:
             log_time=t_ns,
             publish_time=t_ns,
             sequence=frame.seq,
-            data=json.dumps(msg, separators=(",", ":")).encode(),
+            data=msg.encode(),
         )
         self.records += 1
 
@@ -240,10 +246,10 @@ class FrameLog:
         )
         t_ns = int(t * 1e9)
         if name == "stats":
-            cid = self._channel("/exo/stats", "exo.stats", {"title": "exo.stats", "type": "object"})
+            cid = self._channel("/exo/stats", "exo.stats", lambda: _STATS_SCHEMA)
             msg: dict[str, Any] = {"host_time_s": t, **data}
         else:
-            cid = self._channel("/exo/event", "exo.event", _EVENT_SCHEMA)
+            cid = self._channel("/exo/event", "exo.event", lambda: _EVENT_SCHEMA)
             msg = {"host_time_s": t, "event": name, "data": data}
         self._mcap.add_message(
             channel_id=cid,

@@ -14,12 +14,16 @@ _FLAGS = ("running", "auto", "safe", "heartbeat")
 
 
 def rates(prev: dict[str, Any] | None, cur: dict[str, Any]) -> dict[str, float]:
-    """Frames per second per type, and ``rx_bytes``, between two snapshots."""
+    """Frames per second per type, and ``rx_bytes``, between two snapshots.
+
+    Without a previous snapshot (the first update, or ``exo host status``), the daemon's own
+    rates over its last stats interval.
+    """
     if prev is None:
-        return {}
+        return dict(cur.get("rates", {}))
     dt = cur["time"] - prev["time"]
     if dt <= 0:
-        return {}
+        return dict(cur.get("rates", {}))
     out = {k: (v - prev["frames"].get(k, 0)) / dt for k, v in cur["frames"].items()}
     out["rx_bytes"] = (cur["counters"]["rx_bytes"] - prev["counters"]["rx_bytes"]) / dt
     return out

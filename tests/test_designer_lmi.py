@@ -179,3 +179,79 @@ def test_bad_arguments_raise_user_errors():
         solve_mu(model, [1, 1], [0, 0], 0.1, rho=RHO, u_max=U_MAX)
     with pytest.raises(ExoUserError, match="unknown solver"):
         synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX, solver="MOSEK")
+
+
+def test_alpha_search_refines_a_known_interior_minimum(monkeypatch):
+    import dataclasses
+
+    import designer.alpha as alpha_mod
+
+    model = small_model(2)
+    real = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX)
+    a_star = 0.05  # a synthetic mu(alpha) with its minimum between grid points
+
+    def fake(model, gamma, alpha, **kw):
+        mu = 1.0 + (np.log(alpha) - np.log(a_star)) ** 2
+        return dataclasses.replace(real, alpha=float(alpha), mu=mu)
+
+    monkeypatch.setattr(alpha_mod, "synthesize", fake)
+    res = alpha_mod.alpha_search(model, [1, 1], alpha_min=0.01, alpha_max=0.2, points=5,
+                                 rho=RHO, u_max=U_MAX, refine_iter=20, refine_rtol=1e-4)
+    assert res.cap_binds == ""
+    assert res.best.alpha == pytest.approx(a_star, rel=1e-3)
+    assert len(res.curve) > 5 and res.curve == sorted(res.curve)
+
+
+def test_alpha_search_curve_decreases_and_the_cap_binds():
+    from designer.alpha import alpha_search
+
+    model = small_model(2)
+    res = alpha_search(model, [1, 1], alpha_min=0.01, alpha_max=0.3, points=4, rho=RHO,
+                       u_max=U_MAX)
+    mus = [mu for _, mu in res.curve]
+    assert len(mus) == 4 and mus == sorted(mus, reverse=True)
+    assert res.cap_binds == "alpha_max" and res.best.alpha == pytest.approx(0.3)
+    assert res.best.certified and len(res.records) == 4
+
+
+def test_method_a_uses_every_available_esa_and_reports_the_cap():
+    from designer.alpha import method_a
+
+    text = """
+[network]
+esas_per_fibre = 2
+[design]
+alpha_min = 0.01
+alpha_max = 0.169
+alpha_points = 3
+[periods]
+damaged = [2]
+"""
+    cfg = parse_config(text, "test")
+    model = build_model(cfg)
+    lines: list[str] = []
+    r = method_a(model, cfg, progress=lines.append)
+    assert r.method == "A" and r.synthesis.certified
+    assert r.synthesis.inputs.tolist() == [True, False]
+    assert r.lower == r.upper == r.synthesis.mu and r.gap == 0.0
+    assert len(r.curve) == 3 and len(lines) == 3
+    mus = [mu for _, mu in r.curve]
+    # u_max inactive: mu decreases with alpha, so the cap decides
+    assert mus == sorted(mus, reverse=True)
+    assert r.details["cap_binds"] == "alpha_max" and r.synthesis.alpha == pytest.approx(0.169)
+
+
+def test_per_actuator_input_bound():
+    model = small_model(2)
+    free = synthesize(model, [1, 1], 0.15, rho=RHO, u_max=U_MAX)
+    u_each = np.sqrt(free.mu0 * RHO**2 * np.diag(free.K @ free.P @ free.K.T))
+    u_tight = 0.6 * float(u_each.max())
+    cert = certify(model, [1, 1], [1, 1], 0.15, free.P, free.K, rho=RHO, u_max=u_tight,
+                   per_actuator=True)
+    assert cert.input_ratio == pytest.approx(1 / 0.6, rel=1e-9) and not cert.certified
+    tight = synthesize(model, [1, 1], 0.15, rho=RHO, u_max=u_tight, per_actuator=True)
+    assert tight.input_active and tight.certified, tight.reason
+    assert tight.input_ratio <= 1.0 and tight.mu > free.mu
+    ref = synthesize(model, [1, 1], 0.15, rho=RHO, u_max=u_tight, per_actuator=True,
+                     solver="CLARABEL", input_lmi="always")
+    assert ref.mu == pytest.approx(tight.mu, rel=1e-3)

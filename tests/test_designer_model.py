@@ -155,6 +155,22 @@ def test_mirror_permutation_is_a_symmetry(name: str) -> None:
     np.testing.assert_array_equal(model.Bu[np.ix_(sx, perm)], model.Bu)
 
 
+def test_the_paper_output_weights_break_the_mirror() -> None:
+    """C is mirror symmetric, the paper's D = [0.01 I8; 0] is not.
+
+    D puts ESA i's input on the output row of *mass* i (rows index masses, columns ESAs), so
+    under the mirror the input penalty moves to other rows and p changes: a selection and
+    its mirror image are not equivalent for the L-infinity problem (e.g. {1} and {8} differ),
+    and any symmetry reduction must check C and D as well as A and Bu.
+    """
+    model = build_model(load_config(None)[0])
+    perm = model.mirror
+    sx = _state_permutation(perm)
+    mass = sx[: model.n_mass]
+    np.testing.assert_array_equal(model.C[np.ix_(mass, sx)], model.C)
+    assert not np.array_equal(model.D[np.ix_(mass, perm)], model.D)
+
+
 def test_no_mirror_when_the_network_is_not_symmetric() -> None:
     assert mirror_permutation(_net(3).model_copy(update={"ends": ("fixed", "free")})) is None
     anta = _net(3).model_copy(update={"force_pattern": "antagonistic"})

@@ -220,6 +220,10 @@ def test_refuses_wrong_schema_version_and_hash(tmp_path: Path, doc) -> None:
     _refused(tmp_path, {**copy.deepcopy(doc), "hash": "xyz"}, "64 lower-case hex")
 
 
+def test_refuses_an_unverified_design(tmp_path: Path, doc) -> None:
+    _refused(tmp_path, _edit(doc, ["verification", "passed"], False), "verification.passed")
+
+
 def test_refuses_a_missing_or_broken_file(tmp_path: Path) -> None:
     assert main(["codegen", str(tmp_path / "nope.json"), "--out", str(tmp_path / "g")]) == 2
     bad = tmp_path / "bad.json"

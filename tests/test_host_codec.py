@@ -155,7 +155,6 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
     clean: list[tuple[int, bytes]] = []
     wire = bytearray()
     n_corrupt = 0
-    t0 = time.perf_counter()
     for i in range(n_frames):
         seq = i & 0xFFFF
         payload = payloads[i & 63]
@@ -216,6 +215,7 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
     dec = FrameDecoder(dims=DIMS, counters=counters)
     accepted = []
     pos = 0
+    t0 = time.perf_counter()
     while pos < len(wire):
         step = rng.randint(1, 4096)
         for raw in deframer.feed(wire[pos : pos + step]):
@@ -234,7 +234,11 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
         assert getattr(counters, kind) >= expected[kind] > 0
     assert counters.lost == n_corrupt and counters.seq_restart == 0
     assert counters.rx_bytes == len(wire)
-    assert elapsed < 30.0, f"{n_frames} frames took {elapsed:.1f} s"
+    print(
+        f"{n_frames} frames ({n_corrupt} corrupted, {len(wire)} bytes) decoded in "
+        f"{elapsed:.2f} s: {counters.as_dict()}"
+    )
+    assert elapsed < 20.0, f"decoding {n_frames} frames took {elapsed:.1f} s"
 
 
 def test_garbage_without_zeros_is_bounded_and_counted_once():

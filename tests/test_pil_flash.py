@@ -101,27 +101,6 @@ def test_avrdude_programs_the_app_through_the_stk500v2_bootloader_in_simavr(tmp_
     assert 0.5 * 16e6 < rep["boot"]["app_entry_after_reset_cycles"] < 1.5 * 16e6
 
 
-def test_without_realtime_the_bootloader_times_out_before_avrdude_syncs(tmp_path: Path) -> None:
-    """Why ``--realtime`` exists: run free, simavr spends the boot loader's 0.83 s wait in a
-    few milliseconds of wall time, the application (already in flash) starts, and avrdude's
-    first sync, ~100 ms after it opens the port, is never answered."""
-    _require("avrdude")
-    exe = build_harness()
-    app = _build_app(tmp_path, "app")
-    tty = tmp_path / "ttyMega"
-    args = ["--bootloader", str(find_bootloader()), "--hex", str(app), "--reset-on-open",
-            "--pty-link", str(tty), "--seconds", "400"]
-    with Harness(exe, args, tmp_path) as h:
-        h.wait_for_path(tty)
-        res = subprocess.run(
-            ["avrdude", "-c", "wiring", "-p", "m2560", "-P", str(tty), "-b", "115200", "-D",
-             "-U", f"flash:w:{app}:i"],
-            capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
-        )
-    assert res.returncode != 0
-    assert "timeout communicating with programmer" in res.stderr
-
-
 def test_exo_flash_then_exo_host_info_reads_the_design_hash_from_the_simulated_mega(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

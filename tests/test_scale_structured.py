@@ -169,3 +169,17 @@ def test_generic_fallback_is_the_generic_solver():
     gen = solve_mu(model, g, g, ALPHA, rho=RHO, u_max=U_MAX)
     assert st.record == dataclasses.replace(st.record, stage=gen.record.stage)
     assert st.mu == pytest.approx(gen.mu, rel=1e-12)
+
+
+def test_twelve_identical_fibres_have_the_mu_of_one_fibre():
+    # F identical fibres decouple and share nu, so their mu is one fibre's (checked here
+    # against the generic solve of the single fibre, with more than ten groups to index)
+    one = _stacked(_network(np.random.default_rng(16), 1, 1))
+    many = _stacked(_network(np.random.default_rng(16), 12, 1))
+    g1, g12 = np.ones(1, dtype=bool), np.ones(12, dtype=bool)
+    red = describe_structure(many, g12, g12)
+    assert (red.groups, red.identical, red.mirrored, len(red.subsystems)) == (12, 11, 1, 2)
+    gen = solve_mu(one, g1, g1, ALPHA, rho=RHO, u_max=U_MAX)
+    st = solve_mu_structured(many, g12, g12, ALPHA, rho=RHO, u_max=U_MAX)
+    assert gen.certified and st.certified, st.reason
+    assert st.mu == pytest.approx(gen.mu, rel=MU_RTOL)

@@ -62,8 +62,10 @@ def test_design_to_logged_states_bit_for_bit(tmp_path: Path, tmp_path_factory) -
     design = shared_default_design(tmp_path_factory.getbasetemp())
     build = build_sil(design, tmp_path)  # codegen + native build
     sil_out, sock, log = tmp_path / "sil", tmp_path / "host.sock", tmp_path / "log"
+    # a long run, ended by SIGTERM once the commands are done (the trace is still written):
+    # the start-up of the daemon and of each `exo host send` varies with the machine's load
     sil = _spawn(["sil", str(design), "--pty", "--library", str(build.library), "--duration",
-                  "6", "--amplitude", "0", "--out", str(sil_out)], tmp_path / "sil.txt")
+                  "120", "--amplitude", "0", "--out", str(sil_out)], tmp_path / "sil.txt")
     host = None
     try:
         text = lambda: (tmp_path / "sil.txt").read_text()  # noqa: E731
@@ -78,6 +80,8 @@ def test_design_to_logged_states_bit_for_bit(tmp_path: Path, tmp_path_factory) -
         time.sleep(1.5)
         stopped = _send(sock, "stop")
         assert stopped.returncode == 0, stopped.stdout + stopped.stderr
+        time.sleep(0.5)
+        sil.send_signal(signal.SIGTERM)
         assert sil.wait(timeout=60) == 0, text()
         time.sleep(0.3)
     finally:

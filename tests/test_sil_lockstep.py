@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -90,7 +91,7 @@ def test_exo_sil_writes_traces_report_and_plot(fixture, tmp_path: Path, capsys) 
         rows = list(csv.reader(fh))
     assert len(rows) == 1 + 500
     header = rows[0]
-    for col in ("t_s", "period", "flags", "x0", "xhat31", "u7_N", "force0_N", "p_norm"):
+    for col in ("tick", "t_s", "period", "flags", "x0", "xhat31", "u7_N", "force0_N", "p_norm"):
         assert col in header
     npz = np.load(out / "sil_trace.npz")
     assert npz["x"].shape == (500, 32) and npz["x_hat_raw"].dtype == np.int16
@@ -126,3 +127,58 @@ def test_bad_input_exits_2_and_writes_nothing(
 def test_a_missing_design_file_exits_2(tmp_path: Path, capsys) -> None:
     assert exo(["sil", str(tmp_path / "nope.json"), "--out", str(tmp_path / "o")]) == 2
     assert "no such design file" in capsys.readouterr().err
+
+
+def test_a_failing_writer_leaves_no_partial_output(tmp_path: Path) -> None:
+    from hil.trace_io import atomic_outputs
+
+    def good(p: Path) -> None:
+        p.write_text("complete")
+
+    def bad(p: Path) -> None:
+        p.write_text("half")
+        raise OSError("disk full")
+
+    out = tmp_path / "run"
+    with pytest.raises(OSError, match="disk full"):
+        atomic_outputs(out, {"a.csv": good, "b.npz": bad})
+    assert list(out.iterdir()) == []
+    assert atomic_outputs(out, {"a.csv": good})[0].read_text() == "complete"
+
+
+def test_period_rotation_switches_the_driven_esas_and_the_disturbed_channels(
+    tmp_path: Path,
+) -> None:
+    from firmware.design_io import canonical_hash
+    from firmware.testing import fixture_design, write_fixture
+
+    gammas = [[1] * 8, [1, 0, 1, 0, 1, 0, 1, 1]]
+    doc = fixture_design(gammas=gammas)
+    doc["schedule"]["dwell_s"] = [0.5, 0.5]
+    doc["hash"] = canonical_hash(doc)
+    path = write_fixture(tmp_path / "design.json", doc)
+    build = build_sil(path, tmp_path)
+    # a disturbance small enough to stay in the ADC window: the firmware rotates only while
+    # it runs, not in the safe state
+    design = dataclasses.replace(load_design(path), disturbance_amplitude=0.02)
+    fw = SilFirmware(build.library, design.n_x, design.n_u)
+    try:
+        runner = Lockstep(design, fw, Scenario(duration_s=1.2))
+        masks = []
+        runner.boot()
+        for _ in range(runner.n_ticks):
+            runner.step()
+            masks.append(runner.plant.weights != 0)
+        trace = runner.trace()
+    finally:
+        fw.close()
+    # the state after tick k names the period of tick k + 1 (the firmware rotates last)
+    used = np.concatenate([[0], trace.period[:-1]])
+    assert list(np.flatnonzero(np.diff(used.astype(int))) + 1) == [250, 500]
+    off = ~np.asarray(gammas[1], dtype=bool)
+    in_p1 = used == 1
+    assert np.all(trace.force[in_p1][:, off] == 0.0)
+    assert np.all(np.abs(trace.force[~in_p1][:, off]).max(axis=1) > 0)
+    masks = np.asarray(masks)
+    assert np.array_equal(masks[in_p1], np.tile(~off, (int(in_p1.sum()), 1)))
+    assert np.all(masks[~in_p1])

@@ -122,3 +122,16 @@ def test_the_fast_scaled_conversion_equals_the_reference_quantiser() -> None:
         adc.convert_scaled(plant.y, fast)
         adc.counts_into(plant.x[:16], slow)
         np.testing.assert_array_equal(fast, slow)
+
+
+def test_the_table_lookup_of_the_hot_path_equals_the_force_voltage_map() -> None:
+    act = ActuatorModel(top=799, supply_voltage=12.0, force_per_volt=0.0146, force_offset=-0.0088)
+    rng = np.random.default_rng(4)
+    out = np.zeros(8)
+    for _ in range(200):
+        duty = rng.integers(0, 800, 8).astype(np.int16)
+        direction = rng.integers(0, 2, 8).astype(np.uint8)
+        act.force_into(duty, direction, out)
+        np.testing.assert_array_equal(out, act.force(duty, direction, 1))
+        np.testing.assert_array_equal(act.force_fast(duty, direction, 1), out)
+    assert np.all(act.force_fast(duty, direction, 0) == 0.0)

@@ -57,6 +57,9 @@ class LmiProblem:
     with_input : bool
         Whether the input LMI is part of the problem (it is dropped while inactive and the
         point checked afterwards).
+    per_actuator : bool
+        Bound each input |u_i| <= u_max instead of ||u||_2 <= u_max: one LMI
+        [(u_max^2/rho^2) P, Y_i'; Y_i, nu] >= 0 per driven ESA.
     """
 
     A: Array
@@ -68,6 +71,7 @@ class LmiProblem:
     u2_over_rho2: float
     p_min_eig: float
     with_input: bool
+    per_actuator: bool = False
 
     @property
     def n_x(self) -> int:

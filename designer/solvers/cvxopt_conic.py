@@ -94,7 +94,18 @@ def conic_blocks(prob: LmiProblem) -> tuple[list[Array], list[Array], int, int]:
     F = [dec, out]
     F0 = [np.zeros((n, n)), out0]
 
-    if prob.with_input:
+    if prob.with_input and prob.per_actuator:
+        # one [(u^2/rho^2) P, Y_i'; Y_i, nu] >= 0 per driven ESA
+        for i in range(s):
+            inp = np.zeros((nvar, n + 1, n + 1))
+            inp[:nP, :n, :n] = prob.u2_over_rho2 * E
+            cols = np.arange(n)
+            inp[nP + i * n + cols, n, cols] = 1.0
+            inp[nP + i * n + cols, cols, n] = 1.0
+            inp[-1, n, n] = 1.0
+            F.append(inp)
+            F0.append(np.zeros((n + 1, n + 1)))
+    elif prob.with_input:
         # [(u^2/rho^2) P, Y'; Y, nu I] >= 0
         mi = n + s
         inp = np.zeros((nvar, mi, mi))

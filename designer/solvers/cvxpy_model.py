@@ -44,7 +44,12 @@ def build(prob: LmiProblem) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Va
         0.5 * (decay + decay.T) << 0,
         0.5 * (output + output.T) >> 0,
     ]
-    if prob.with_input:
+    if prob.with_input and prob.per_actuator:
+        for i in range(s):
+            yi = cp.reshape(Y[i, :], (1, n), order="C")
+            inp = cp.bmat([[prob.u2_over_rho2 * P, yi.T], [yi, cp.reshape(nu, (1, 1), order="C")]])
+            cons.append(0.5 * (inp + inp.T) >> 0)
+    elif prob.with_input:
         inp = cp.bmat([[prob.u2_over_rho2 * P, Y.T], [Y, nu * np.eye(s)]])
         cons.append(0.5 * (inp + inp.T) >> 0)
     return cp.Problem(cp.Maximize(nu), cons), P, Y, nu

@@ -100,34 +100,6 @@ static void send_ack(uint8_t type, uint16_t seq, uint8_t result) {
     (void)send_frame(EXO_FRAME_ACK, EXO_ACK_LEN);
 }
 
-static void snapshot_telemetry(void) {
-    if (tel_pending) {
-        exo_app.count.tx_dropped++; /* the previous one never got its idle time */
-    }
-    put_header(tel_raw, EXO_FRAME_TELEMETRY);
-    uint8_t *p = &tel_raw[EXO_PROTO_HEADER_LEN];
-    exo_put_u32(&p[EXO_TELEMETRY_OFF_TICK], exo_app.tick);
-    p[EXO_TELEMETRY_OFF_PERIOD] = exo_app.rot.period;
-    p[EXO_TELEMETRY_OFF_FLAGS] = exo_app_flags();
-    exo_put_u16(&p[EXO_TELEMETRY_OFF_ACTIVE_MASK],
-                hal_flash_u16(&hal_tables()->mask[exo_app.rot.period]));
-    exo_put_u16(&p[EXO_TELEMETRY_OFF_FAULT], exo_app.faults.latched);
-    for (uint8_t i = 0; i < EXO_NX; i++) {
-        exo_put_u16(&p[EXO_TELEMETRY_OFF_X_HAT + 2u * i], (uint16_t)exo_app.ctl.x[i]);
-    }
-    for (uint8_t i = 0; i < EXO_NU; i++) {
-        exo_put_u16(&p[EXO_TELEMETRY_OFF_U + 2u * i], (uint16_t)exo_app.ctl.u[i]);
-    }
-    tel_pending = 1;
-}
-
-void exo_app_background(void) {
-    if (tel_pending) {
-        tel_pending = 0;
-        (void)finish_frame(tel_raw, EXO_TELEMETRY_LEN);
-    }
-}
-
 static void send_fault_events(void) {
     uint16_t detail;
     uint32_t tick;
@@ -141,6 +113,41 @@ static void send_fault_events(void) {
             return; /* ring full: retry next tick */
         }
         exo_app.faults.unsent &= (uint16_t)~bit;
+    }
+}
+
+static void snapshot_telemetry(void) {
+    if (tel_pending) {
+        exo_app.count.tx_dropped++; /* the previous one never got its idle time */
+    }
+    put_header(tel_raw, EXO_FRAME_TELEMETRY);
+    uint8_t *p = &tel_raw[EXO_PROTO_HEADER_LEN];
+    exo_put_u32(&p[EXO_TELEMETRY_OFF_TICK], exo_app.tick);
+    p[EXO_TELEMETRY_OFF_PERIOD] = exo_app.rot.period;
+    p[EXO_TELEMETRY_OFF_FLAGS] = exo_app_flags();
+    exo_put_u16(&p[EXO_TELEMETRY_OFF_ACTIVE_MASK],
+                hal_flash_u16(&hal_tables()->mask[exo_app.rot.period]));
+    exo_put_u16(&p[EXO_TELEMETRY_OFF_FAULT], exo_app.faults.latched);
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+    /* the wire is little-endian like both targets: a copy instead of 40 byte-wise stores */
+    memcpy(&p[EXO_TELEMETRY_OFF_X_HAT], exo_app.ctl.x, sizeof exo_app.ctl.x);
+    memcpy(&p[EXO_TELEMETRY_OFF_U], exo_app.ctl.u, sizeof exo_app.ctl.u);
+#else
+    for (uint8_t i = 0; i < EXO_NX; i++) {
+        exo_put_u16(&p[EXO_TELEMETRY_OFF_X_HAT + 2u * i], (uint16_t)exo_app.ctl.x[i]);
+    }
+    for (uint8_t i = 0; i < EXO_NU; i++) {
+        exo_put_u16(&p[EXO_TELEMETRY_OFF_U + 2u * i], (uint16_t)exo_app.ctl.u[i]);
+    }
+#endif
+    tel_pending = 1;
+}
+
+void exo_app_background(void) {
+    send_fault_events();
+    if (tel_pending) {
+        tel_pending = 0;
+        (void)finish_frame(tel_raw, EXO_TELEMETRY_LEN);
     }
 }
 
@@ -359,7 +366,6 @@ void exo_app_tick(uint8_t ticks_elapsed) {
             exo_app.ctl.u[r] = 0;
         }
     }
-    send_fault_events();
     if (++exo_app.decim_count >= exo_app.decimation) {
         exo_app.decim_count = 0;
         snapshot_telemetry();

@@ -13,20 +13,21 @@ int16_t exo_count_to_y(uint16_t count, int16_t zero) {
     return exo_clamp16(((int32_t)count << EXO_POS_SHIFT) - zero, INT16_MAX);
 }
 
-void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int16_t y,
-                          uint8_t valid) {
-    /* int16 x uint16 < 2^31: no overflow; r is clamped to int16 for the same reason (an
-     * innovation of more than the whole window only happens with a sensor fault). */
-    int32_t pred = (int32_t)*x + exo_rshift_round((int32_t)*v * e->tsv, EXO_EST_Q);
-    int16_t p = exo_clamp16(pred, e->pos_limit);
+/* Inlined into the sensor loop: as a call it spends more on saving 18 registers than on
+ * the arithmetic. */
+static EXO_ALWAYS_INLINE void estimator_update(const exo_estimator_t *e, int16_t *x,
+                                               int16_t *v, int16_t y, uint8_t valid) {
+    /* hal_mul_q16 = round(a * b / 2^16) with b < 2^16 fits int16; the sums saturate. */
+    int16_t p = exo_sat_add16(*x, hal_mul_q16(*v, e->tsv), e->pos_limit);
     if (!valid) {
         *x = p;
         return;
     }
-    int16_t r = exo_clamp16((int32_t)y - p, INT16_MAX);
-    *x = exo_clamp16((int32_t)p + exo_rshift_round((int32_t)r * e->a, EXO_EST_Q), e->pos_limit);
-    *v = exo_clamp16((int32_t)*v + exo_rshift_round((int32_t)r * e->b, EXO_EST_Q),
-                     e->vel_limit);
+    /* |p| <= pos_limit < 2^15, so -p exists; an innovation of more than the window only
+     * happens with a sensor fault */
+    int16_t r = exo_sat_add16(y, (int16_t)-p, INT16_MAX);
+    *x = exo_sat_add16(p, hal_mul_q16(r, e->a), e->pos_limit);
+    *v = exo_sat_add16(*v, hal_mul_q16(r, e->b), e->vel_limit);
 }
 
 void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
@@ -61,6 +62,11 @@ void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
     }
 }
 
+void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int16_t y,
+                          uint8_t valid) {
+    estimator_update(e, x, v, y, valid);
+}
+
 uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
                          uint16_t *first_bad) {
     exo_estimator_t e;
@@ -76,14 +82,17 @@ uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period
         if (!valid && n_bad++ == 0) {
             *first_bad = i;
         }
-        int16_t y = exo_count_to_y(count, zero);
+        /* modulo 2^16: exact for every count inside the window (codegen sized POS_SHIFT so),
+         * and y is not used for the others */
+        int16_t y = (int16_t)(uint16_t)((uint16_t)(count << EXO_POS_SHIFT) - (uint16_t)zero);
         if (!c->primed) {
             c->x[i] = valid ? y : 0;
             c->x[EXO_NMASS + i] = 0;
         } else {
-            exo_estimator_update(&e, &c->x[i], &c->x[EXO_NMASS + i], y, valid);
+            estimator_update(&e, &c->x[i], &c->x[EXO_NMASS + i], y, valid);
         }
     }
+    hal_adc_release();
     c->primed = 1;
     exo_gain_product(c, T, period);
     return n_bad;
@@ -94,12 +103,18 @@ uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse) {
     if (u == 0) {
         return 0; /* no offset for a zero command: the bridge really is off */
     }
-    int32_t mag = u < 0 ? -(int32_t)u : u;
+    uint16_t mag = u < 0 ? (uint16_t)(-(int32_t)u) : (uint16_t)u;
     if (mag > EXO_FORCE_LIMIT) {
         mag = EXO_FORCE_LIMIT;
     }
-    /* codegen chose duty_shift so that FORCE_LIMIT * gain + offset < 2^31 */
-    int32_t d = (mag * hal_flash_i32(&T->duty_gain) + hal_flash_i32(&T->duty_offset)) >>
-                (uint8_t)hal_flash_i16(&T->duty_shift);
-    return d > (int32_t)EXO_PWM_TOP ? (uint16_t)EXO_PWM_TOP : (uint16_t)d;
+    /* codegen: duty_gain < 2^16 and FORCE_LIMIT * duty_gain + duty_offset < 2^32 */
+    uint32_t d = (uint32_t)mag * (uint16_t)hal_flash_i32(&T->duty_gain) +
+                 (uint32_t)hal_flash_i32(&T->duty_offset);
+#if EXO_DUTY_SHIFT >= 16
+    /* the high word first: avr-gcc shifts a uint32 by 20 with a 20-pass loop */
+    uint16_t duty = (uint16_t)((uint16_t)(d >> 16) >> (EXO_DUTY_SHIFT - 16));
+#else
+    uint16_t duty = (uint16_t)(d >> EXO_DUTY_SHIFT);
+#endif
+    return duty > EXO_PWM_TOP ? (uint16_t)EXO_PWM_TOP : duty;
 }

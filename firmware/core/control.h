@@ -28,13 +28,43 @@ void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int1
 /* ADC count -> position LSB relative to the calibrated zero. */
 int16_t exo_count_to_y(uint16_t count, int16_t zero);
 
+#if defined(__GNUC__)
+#define EXO_ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define EXO_ALWAYS_INLINE inline
+#endif
+
 /* Round-to-nearest arithmetic right shift (gcc and avr-gcc shift signed values
- * arithmetically; the build is gcc-only, see docs/firmware.md). */
-static inline int32_t exo_rshift_round(int32_t v, uint8_t q) {
-    return q ? (v + ((int32_t)1 << (q - 1u))) >> q : v;
+ * arithmetically; the build is gcc-only, see docs/firmware.md).  Whole bytes first: on the
+ * AVR a shift by 8 or 16 is a register move, any other count a loop of 5 cycles a bit. */
+static EXO_ALWAYS_INLINE int32_t exo_rshift_round(int32_t v, uint8_t q) {
+    if (q == 0) {
+        return v;
+    }
+    v += (int32_t)1 << (q - 1u);
+    if (q >= 16u) {
+        v >>= 16;
+        q = (uint8_t)(q - 16u);
+    }
+    if (q >= 8u) {
+        v >>= 8;
+        q = (uint8_t)(q - 8u);
+    }
+    return v >> q;
 }
 
-static inline int16_t exo_clamp16(int32_t v, int16_t lim) {
+/* a + b clamped to [-lim, lim], in 16-bit arithmetic (int32 costs twice the instructions
+ * on the AVR).  Same result as clamping the exact sum: an overflowed sum is beyond lim on
+ * the side of its operands.  (gcc converts out-of-range unsigned to signed modulo 2^16.) */
+static EXO_ALWAYS_INLINE int16_t exo_sat_add16(int16_t a, int16_t b, int16_t lim) {
+    int16_t s = (int16_t)(uint16_t)((uint16_t)a + (uint16_t)b);
+    if ((int16_t)((a ^ s) & (b ^ s)) < 0) {
+        return a < 0 ? (int16_t)-lim : lim;
+    }
+    return s > lim ? lim : (s < -lim ? (int16_t)-lim : s);
+}
+
+static EXO_ALWAYS_INLINE int16_t exo_clamp16(int32_t v, int16_t lim) {
     return v > lim ? lim : (v < -lim ? (int16_t)-lim : (int16_t)v);
 }
 

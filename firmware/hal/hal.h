@@ -29,6 +29,8 @@ uint32_t hal_micros(void);
  * hal_adc_wait(i) returns sensor i's 10-bit count for this tick, waiting only if it is still
  * converting.  AVR: the sequence ends just before the tick (hal/avr/hal.c). */
 uint16_t hal_adc_wait(uint8_t sensor);
+/* The step has read every sensor of this tick: the back end may replace the samples. */
+void hal_adc_release(void);
 
 /* H-bridges: duty 0..EXO_PWM_TOP, reverse = direction pin level, and the common enable. */
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse);

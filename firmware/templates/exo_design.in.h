@@ -52,6 +52,8 @@
  * a byte move on the AVR (a variable or odd 32-bit shift is a loop of 5 cycles a bit). */
 #define EXO_EST_Q 16
 #define EXO_FORCE_LIMIT {{ force_limit }}
+/* duty = (|u| * duty_gain + duty_offset) >> EXO_DUTY_SHIFT, duty_gain < 2^16 (unsigned). */
+#define EXO_DUTY_SHIFT {{ duty_shift }}
 /* 1: a non-zero command gets the force-voltage map's offset added back (duty_offset). */
 #define EXO_COMPENSATE_OFFSET {{ compensate }}
 /* IEEE-754 bit patterns of the LSBs, for the info frame (no float arithmetic needed). */

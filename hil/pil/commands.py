@@ -48,6 +48,9 @@ def register(subparsers: Any) -> None:
                    help="plant steps per control period (lockstep resolution, default 4)")
     p.add_argument("--amplitude", default="config",
                    help="disturbance amplitude: `config`, `linear` or newtons (as exo sil)")
+    p.add_argument("--pty", type=Path, default=None, metavar="LINK",
+                   help="put the firmware's UART on a pseudo-terminal (symlinked at LINK) in "
+                   "real time, for `exo host run --port LINK`; the host sends start")
     p.add_argument("--compare", action="store_true",
                    help="also run SIL and check the difference against the timing bound")
     p.set_defaults(func=_run)
@@ -103,8 +106,13 @@ def _run(args: argparse.Namespace) -> int:
         raise ExoUserError(f"{args.design}: no such design file")
     with tempfile.TemporaryDirectory(prefix="exo-pil-cli-") as tmp:
         design_path = args.design if args.design is not None else _default_design(Path(tmp))
+        if args.pty is not None and args.compare:
+            raise ExoUserError("--compare needs the scenario's own start; drop --pty")
         options = PilOptions(duration_s=args.duration, substeps=args.substeps,
-                             amplitude=args.amplitude)
+                             amplitude=args.amplitude, pty_link=args.pty)
+        if args.pty is not None:
+            print(f"exo pil: firmware UART on {args.pty} (real time); connect with "
+                  f"`exo host run --port {args.pty}`", flush=True)
         result = run_pil(design_path, options, Path(tmp) / "work")
         d = result.design
         report: dict[str, Any] = {

@@ -47,6 +47,7 @@
 #include <sim_hex.h>
 #include <sim_interrupts.h>
 #include <sim_io.h>
+#include <sim_regbit.h>
 #include <sim_irq.h>
 #include <sim_time.h>
 
@@ -117,6 +118,8 @@ typedef struct {
     /* actuation latency: tick interrupt -> the step's last PWM compare register write */
     avr_cycle_count_t tick_at, last_pwm_write;
     uint32_t *act_lat;
+    uint64_t step_start_lat_max, steps_past_next_tick;
+    avr_cycle_count_t step_tick;
     size_t n_act, cap_act;
     uint32_t adc_phase[N_ADC][64]; /* conversions by channel and substep of the tick */
     avr_cycle_count_t sync_cycle;
@@ -173,11 +176,16 @@ typedef struct {
 } harness_t;
 
 static harness_t H;
-static volatile sig_atomic_t g_stop;
+static volatile sig_atomic_t g_stop, g_signo;
+static volatile pid_t g_sender;
 
-static void on_signal(int sig)
+/* Who stopped us goes into the report: a stray kill is otherwise indistinguishable from a
+ * normal end. */
+static void on_signal(int sig, siginfo_t *info, void *ctx)
 {
-    (void)sig;
+    (void)ctx;
+    g_signo = sig;
+    g_sender = info ? info->si_pid : 0;
     g_stop = 1;
 }
 
@@ -529,8 +537,17 @@ static void int_pending_hook(struct avr_irq_t *irq, uint32_t value, void *param)
         plant_exchange();
         avr_cycle_timer_register(H.avr, H.substep, plant_timer, NULL);
     }
-    if (value && v < MAX_VECTORS && H.pending_at[v] == 0)
-        H.pending_at[v] = H.avr->cycle ? H.avr->cycle : 1;
+    /* Latency counts from a flag raised with its interrupt enabled (a UDRE flag waiting for
+     * the firmware to set UDRIE is not a latency), in steady state (after the first step:
+     * boot runs with interrupts off by design). */
+    if (value && v < MAX_VECTORS && H.pending_at[v] == 0 && (!H.step_addr || H.n_steps)) {
+        avr_int_vector_t *vec = NULL;
+        for (int i = 0; i < H.avr->interrupts.vector_count; i++)
+            if (H.avr->interrupts.vector[i] && H.avr->interrupts.vector[i]->vector == v)
+                vec = H.avr->interrupts.vector[i];
+        if (vec && avr_regbit_get(H.avr, vec->enable))
+            H.pending_at[v] = H.avr->cycle ? H.avr->cycle : 1;
+    }
 }
 
 static void int_running_hook(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -874,6 +891,8 @@ static void write_report(const char *reason, double wall_s)
     /* Per CPU second as well: the wall figure drops when other work shares the cores. */
     fprintf(f, "  \"cpu_s\": %.6f,\n  \"mcycles_per_cpu_s\": %.3f,\n", cpu_s,
             cpu_s > 0 ? (double)H.avr->cycle / cpu_s / 1e6 : 0.0);
+    fprintf(f, "  \"signal\": {\"number\": %d, \"sender_pid\": %d},\n", (int)g_signo,
+            (int)g_sender);
     fprintf(f, "  \"resets\": %llu,\n  \"pty\": \"%s\",\n", (unsigned long long)H.resets, H.slave);
     fprintf(f, "  \"uart\": {\"to_host\": %llu, \"from_host\": %llu, \"dropped\": %llu},\n",
             (unsigned long long)H.bytes_to_host, (unsigned long long)H.bytes_from_host,
@@ -917,6 +936,8 @@ static void write_report(const char *reason, double wall_s)
         amed = H.act_lat[H.n_act / 2];
         amax = H.act_lat[H.n_act - 1];
     }
+    fprintf(f, "  \"step_start_latency_max\": %llu,\n  \"steps_past_next_tick\": %llu,\n",
+            (unsigned long long)H.step_start_lat_max, (unsigned long long)H.steps_past_next_tick);
     fprintf(f, "  \"actuation_latency\": {\"count\": %zu, \"min\": %u, \"median\": %u, "
                "\"max\": %u},\n", H.n_act, amin, amed, amax);
     fprintf(f, "  \"step_profile\": [");
@@ -1042,8 +1063,14 @@ int main(int argc, char **argv)
     if (H.uart_pipe && H.plant_in < 0)
         die("--uart-pipe needs --plant-fds");
 
-    signal(SIGINT, on_signal);
-    signal(SIGTERM, on_signal);
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_sigaction = on_signal;
+    sa.sa_flags = SA_SIGINFO;
+    sigemptyset(&sa.sa_mask);
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGHUP, &sa, NULL);
     signal(SIGPIPE, SIG_IGN);
     setup();
 
@@ -1071,6 +1098,9 @@ int main(int argc, char **argv)
                 H.in_step = 1;
                 H.step_sp = sp;
                 H.step_t0 = H.prof_last = H.avr->cycle;
+                H.step_tick = H.tick_at;
+                if (H.tick_at && H.avr->cycle - H.tick_at > H.step_start_lat_max)
+                    H.step_start_lat_max = H.avr->cycle - H.tick_at;
                 H.prof_func = func_at(H.avr->pc);
             } else if (H.in_step && sp > H.step_sp) {
                 /* The return address popped: the call is over. */
@@ -1081,6 +1111,9 @@ int main(int argc, char **argv)
                         die("out of memory");
                 }
                 H.step_cycles[H.n_steps++] = (uint32_t)(H.avr->cycle - H.step_t0);
+                /* The next tick came while this step still ran: it is served late or lost. */
+                if (H.step_tick && H.tick_cycles && H.avr->cycle > H.step_tick + H.tick_cycles)
+                    H.steps_past_next_tick++;
                 H.in_step = 0;
             }
         }

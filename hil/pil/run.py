@@ -74,6 +74,7 @@ class PilOptions:
     noise_std_m: float = 0.0
     positive_dir_level: int = 0
     timeout_s: float | None = None  # wall-clock limit; default from the duration
+    pty_link: Path | None = None  # UART on a pseudo-terminal (linked here), in real time
 
 
 @dataclass
@@ -120,6 +121,7 @@ class NetworkPlant:
         n_ticks: int,
         options: PilOptions,
         spec: Spec | None = None,
+        host_driven: bool = False,
     ) -> None:
         if substeps < 1:
             raise HarnessError(f"substeps must be >= 1, got {substeps}")
@@ -145,7 +147,10 @@ class NetworkPlant:
         self.n = 0  # boundaries served
         self.start_sent_at: int | None = None
         self.start_acked = False
-        self.run_from: int | None = None  # boundary index of tick 0
+        # --pty: the host on the pseudo-terminal sends `start`; the plant runs from the first
+        # tick and the UART bytes never reach this side.
+        self.host_driven = host_driven
+        self.run_from: int | None = 0 if host_driven else None  # boundary index of tick 0
         self.force = np.zeros(design.n_u)
         self.recent: dict[int, Drive] = {}
         self.period = -1
@@ -190,7 +195,8 @@ class NetworkPlant:
         if running:
             self.plant.step(self.force)  # [previous boundary, this one) with its drive
         drive = drive_from_snapshot(snap, self.pins)
-        self.undriven.update(drive.undriven)
+        if self.run_from is not None:  # before hal_init the pins are inputs, as on the board
+            self.undriven.update(drive.undriven)
         self.recent[n] = drive
         self.recent.pop(n - 4 * N, None)
         for frame in self.decoder.feed(snap.uart):
@@ -363,21 +369,24 @@ def run_pil(
         work = Path(workdir) if workdir else Path(tmp)
         build = build or build_pil_firmware(design_path, work)
         exe = build_harness()
-        plant = NetworkPlant(design, pins_of(design), options.substeps, n_ticks, options)
+        host = options.pty_link is not None
+        plant = NetworkPlant(design, pins_of(design), options.substeps, n_ticks, options,
+                             host_driven=host)
         # Boot (table CRC, info frame) plus the scenario, with a second of slack.
         seconds = duration + 1.0
-        args = ["--elf", str(build.elf), "--uart-pipe", "--seconds", f"{seconds:.6f}",
+        uart = ["--pty-link", str(options.pty_link), "--realtime"] if host else ["--uart-pipe"]
+        args = ["--elf", str(build.elf), *uart, "--seconds", f"{seconds:.6f}",
                 "--substep", str(plant.cycles_per_sub), "--sync-vector", str(TICK_VECTOR),
                 "--step-symbol", STEP_SYMBOL, "--paint-byte", str(build.paint_byte),
                 "--tick-cycles", str(plant.cycles_per_sub * plant.N)]
         for sym in FIRMWARE_SYMBOLS:
             args += ["--read-symbol", sym]
-        timeout = options.timeout_s or 60.0 + 2.0 * seconds
+        timeout = options.timeout_s or 60.0 + (1.5 if host else 4.0) * seconds
         t0 = time.perf_counter()
         rep = run_with_plant(exe, args, plant, work / "harness", timeout_s=timeout)
         wall = time.perf_counter() - t0
     trace = plant.trace()
-    if plant.run_from is None:
+    if plant.run_from is None or (not host and not plant.start_acked):
         raise HarnessError(
             "the firmware never started: "
             + ("no info frame arrived at boot" if not plant.scales else "start was not acted on")

@@ -177,7 +177,14 @@ ISR(TIMER1_COMPA_vect) {
     hal_avr_ticks_pending++;
 }
 
+volatile uint8_t hal_avr_reading;
+volatile uint8_t hal_avr_late;
+
 ISR(TIMER1_COMPB_vect) {
+    /* a step still reading its sensors now would mix in the next tick's samples: overrun */
+    if (hal_avr_reading) {
+        hal_avr_late = 1;
+    }
     adc_done = 0;
     adc_select_and_start(adc_channel[0]);
 }
@@ -204,6 +211,8 @@ uint16_t hal_adc_wait(uint8_t sensor) {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { v = adc_value[sensor]; }
     return v;
 }
+
+void hal_adc_release(void) { hal_avr_reading = 0; }
 
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
     if (channel >= EXO_NU) {

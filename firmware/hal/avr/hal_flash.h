@@ -56,4 +56,34 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     return acc;
 }
 
+/* round(a * b / 2^16) for a signed, b unsigned: the estimator's rescaling.  avr-gcc calls
+ * __usmulhisi3 and shifts a 32-bit value (~45 cycles); this is 4 multiplies, 21 cycles. */
+static inline int16_t hal_mul_q16(int16_t a, uint16_t b) {
+    int16_t res;
+    uint8_t t1, z, k;
+    __asm__(
+        "clr %[z]\n\t"
+        "mul %A[a], %A[b]\n\t"   /* al * bl: bytes 0-1, only byte 1 matters */
+        "mov %[t1], r1\n\t"
+        "mulsu %B[a], %B[b]\n\t" /* ah * bh, signed: bytes 2-3 */
+        "movw %A[res], r0\n\t"
+        "mul %A[a], %B[b]\n\t"   /* al * bh at byte 1 */
+        "add %[t1], r0\n\t"
+        "adc %A[res], r1\n\t"
+        "adc %B[res], %[z]\n\t"
+        "mulsu %B[a], %A[b]\n\t" /* ah * bl, signed, at byte 1; C = its sign */
+        "sbc %B[res], %[z]\n\t"
+        "add %[t1], r0\n\t"
+        "adc %A[res], r1\n\t"
+        "adc %B[res], %[z]\n\t"
+        "ldi %[k], 0x80\n\t"     /* + 2^15: round to nearest */
+        "add %[t1], %[k]\n\t"
+        "adc %A[res], %[z]\n\t"
+        "adc %B[res], %[z]\n\t"
+        "clr __zero_reg__\n\t"
+        : [res] "=&r"(res), [t1] "=&r"(t1), [z] "=&r"(z), [k] "=&d"(k)
+        : [a] "a"(a), [b] "a"(b));
+    return res;
+}
+
 #endif /* HAL_FLASH_H_ */

@@ -33,11 +33,17 @@ int main(void) {
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
             n = hal_avr_ticks_pending;
             hal_avr_ticks_pending = 0;
+            if (hal_avr_late) {
+                hal_avr_late = 0;
+                n = (uint8_t)(n < 2u ? 2u : n); /* the last step overran its samples */
+            }
         }
+        hal_avr_reading = 1;
         exo_app_tick(n);
         uint16_t c;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { c = TCNT1; }
         c = (uint16_t)(c * 8u);
+        hal_avr_reading = 0; /* a step that latched a fault may not have read them all */
         exo_step_cycles_last = c;
         if (c > exo_step_cycles_max) {
             exo_step_cycles_max = c;

@@ -25,6 +25,8 @@ uint16_t hal_adc_wait(uint8_t sensor) {
     return hal_sil.adc[channel[sensor] & 15u];
 }
 
+void hal_adc_release(void) {}
+
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
     if (channel < EXO_NU) {
         hal_sil.duty[channel] = duty > EXO_PWM_TOP ? (uint16_t)EXO_PWM_TOP : duty;

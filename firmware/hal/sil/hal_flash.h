@@ -20,4 +20,9 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     return acc;
 }
 
+/* round(a * b / 2^16), a signed, b unsigned (|result| < 2^15); assembly on the AVR. */
+static inline int16_t hal_mul_q16(int16_t a, uint16_t b) {
+    return (int16_t)(((int32_t)a * b + 0x8000) >> 16);
+}
+
 #endif /* HAL_FLASH_H_ */

@@ -1,0 +1,109 @@
+"""Cycle budget of the real firmware, measured in simavr (PIL), against a derived lower bound.
+
+    .venv/bin/python bench/firmware_cycles.py [DESIGN.json] [--duration 60] [--substeps 4]
+
+Runs the design's AVR build (``make avr PIL=1``) for the whole scenario and prints: cycles
+per control step (``exo_app_tick``, entry to return, interrupts inside it included) min /
+median / max, the CPU load at the control rate, the tick -> last PWM write latency, the
+worst interrupt latency per vector, the stack high-water mark (lowest SP seen, and the
+firmware's painted stack read back), the hottest functions of the step, and the
+simulation's speed in simulated cycles per wall (and CPU) second.
+
+Lower bound of the step
+-----------------------
+The step's arithmetic is the gain product, ``n_active x n_x`` multiply-accumulates of a
+16-bit gain by a 16-bit state into 32 bits, plus the alpha-beta estimator, 3 such products
+per sensor (Ts v, alpha r, beta r).  On the ATmega2560 a signed 16x16->32 product takes four
+hardware multiplies (MUL, 2 x MULSU, MULS), 2 cycles each:
+
+* floor: MACs x 8 cycles, the multiplies alone (operands already in registers, additions
+  free) -- no implementation can be faster;
+* practical: MACs x 30 cycles: the 8 of the multiplies, ~12 single-cycle ADD/ADC/SBC to
+  fold the four partial products into a 32-bit accumulator (as in Atmel's AVR201
+  ``mac16x16_32``), 6 for the gain's two bytes from flash (LPM, 3 cycles each), 4 for the
+  state's two bytes from SRAM (LD, 2 cycles each).
+
+The 8000-cycle budget (DESIGN.md) therefore leaves ``8000 / MACs`` cycles per MAC for
+everything, the ADC reads, the PWM update and the telemetry included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary  # noqa: E402
+from hil.pil.run import PilOptions, run_pil  # noqa: E402
+
+FLOOR_CYCLES_PER_MAC = 8
+PRACTICAL_CYCLES_PER_MAC = 30
+VECTOR_NAMES = {17: "TIMER1_COMPA (tick)", 18: "TIMER1_COMPB", 25: "USART0_RX",
+                26: "USART0_UDRE", 27: "USART0_TX", 29: "ADC"}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("design", nargs="?", type=Path)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--substeps", type=int, default=4)
+    ap.add_argument("--amplitude", default="config")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="exo-bench-") as tmp:
+        design = args.design
+        if design is None:
+            from firmware.testing import write_fixture
+
+            design = write_fixture(Path(tmp) / "design.json")
+        res = run_pil(design, PilOptions(duration_s=args.duration, substeps=args.substeps,
+                                         amplitude=args.amplitude), Path(tmp) / "work")
+    d, rep = res.design, res.harness
+    tm = timing_summary(rep, d.control_rate_hz)
+    n_active = max(int(g.sum()) for g in d.gammas)
+    macs = n_active * d.n_x + 3 * d.n_mass
+    period = rep["f_cpu"] / d.control_rate_hz
+    s = tm["step_cycles"]
+    print(f"design {design} ({d.n_x} states, {d.n_u} ESAs, {n_active} active), "
+          f"{d.control_rate_hz} Hz: {period:.0f} cycles per period")
+    print(f"simulated {tm['simulated_s']:.2f} s in {tm['wall_s']:.2f} s wall: "
+          f"{tm['mcycles_per_s']:.1f} Mcycles/s wall, {tm['mcycles_per_cpu_s']:.1f} Mcycles per "
+          f"CPU second ({tm['mcycles_per_s'] / 16:.2f}x real time)")
+    print(f"control step exo_app_tick over {s['count']} ticks: min {s['min']}  median "
+          f"{s['median']}  max {s['max']} cycles  (budget {STEP_BUDGET_CYCLES}: "
+          f"{'ok' if s['max'] <= STEP_BUDGET_CYCLES else 'OVER BUDGET'})")
+    load = tm["cpu_load_at_rate"]
+    print(f"CPU load at {d.control_rate_hz} Hz: mean {100 * load['mean']:.1f} %, median "
+          f"{100 * load['median']:.1f} %, worst {100 * load['max']:.1f} % (budget 25 %)")
+    print(f"lower bound: {macs} MACs ({n_active} x {d.n_x} gain + 3 x {d.n_mass} estimator): "
+          f"floor {macs * FLOOR_CYCLES_PER_MAC} cycles ({FLOOR_CYCLES_PER_MAC}/MAC), practical "
+          f"{macs * PRACTICAL_CYCLES_PER_MAC} cycles ({PRACTICAL_CYCLES_PER_MAC}/MAC); measured "
+          f"median is {s['median'] / (macs * FLOOR_CYCLES_PER_MAC):.1f}x the floor, "
+          f"{s['median'] / macs:.1f} cycles per MAC all told; the budget allows "
+          f"{STEP_BUDGET_CYCLES / macs:.1f}")
+    a = tm["actuation_latency_cycles"]
+    print(f"tick -> last PWM compare write: min {a['min']}  median {a['median']}  max {a['max']} "
+          "cycles")
+    print("worst interrupt latency (flag raised with the interrupt enabled -> vector taken, "
+          "steady state; add the core's fixed 5-cycle response):")
+    for v, lat in sorted(tm["worst_interrupt_latency_cycles"].items(), key=lambda kv: int(kv[0])):
+        print(f"  vector {v:>2} {VECTOR_NAMES.get(int(v), ''):<22} {lat} cycles")
+    st = tm["stack"]
+    static = st["heap_start"] - 0x200
+    print(f"stack: {st['max_depth']} bytes (lowest SP seen), {st['painted_depth']} bytes "
+          f"(painted stack read back); static RAM {static} bytes; total "
+          f"{static + st['painted_depth']} of 4096 allowed")
+    fw = tm["firmware_symbols"]
+    if fw:
+        print(f"firmware's own counters: {fw}")
+    print("hottest functions inside the step (cycles per step, exclusive):")
+    for p in tm["step_profile"]:
+        print(f"  {p['cycles_per_step']:>9.1f}  {p['function']}")
+    return 0 if s["max"] <= STEP_BUDGET_CYCLES else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

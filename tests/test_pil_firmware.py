@@ -1,0 +1,146 @@
+"""The exomuscle firmware's AVR build in simavr (PIL): cycle budget, stack, and agreement
+with SIL on the same scenario.
+
+Design: the firmware's fixture (an LQR gain on the built-in 8-ESA, 32-state example), with a
+disturbance of 0.04 N, which keeps the loop linear and every position inside the ADC window
+(half of what ``--amplitude linear`` computes for this design), so the comparison's bound
+applies.  0.5 s of simulated time keeps the test short; ``bench/firmware_cycles.py`` runs the
+full scenario.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hil.build import build_sil
+from hil.lockstep import Scenario
+from hil.pil.agreement import timing_bound
+from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary
+from hil.pil.run import PilOptions, build_pil_firmware, run_pil
+from hil.run import simulate
+from hil.sil_lib import SilFirmware
+
+DURATION_S = 0.5
+AMPLITUDE_N = "0.04"
+
+
+@pytest.fixture(scope="module")
+def pil_and_sil(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    from firmware.testing import write_fixture
+
+    tmp = tmp_path_factory.mktemp("pilfw")
+    design_path = write_fixture(tmp / "design.json")
+    build = build_pil_firmware(design_path, tmp / "pil")
+    res = run_pil(design_path, PilOptions(duration_s=DURATION_S, amplitude=AMPLITUDE_N),
+                  tmp / "pil", build)
+    d = res.design
+    sb = build_sil(design_path, tmp / "sil")
+    fw = SilFirmware(sb.library, d.n_x, d.n_u)
+    try:
+        sil, _ = simulate(d, fw, Scenario(duration_s=DURATION_S))
+    finally:
+        fw.close()
+    return {"res": res, "sil": sil, "design": d}
+
+
+def test_the_pil_run_completes_the_scenario_and_the_firmware_talks(pil_and_sil) -> None:
+    res = pil_and_sil["res"]
+    t = res.trace
+    assert t.t.shape[0] == round(DURATION_S * res.design.control_rate_hz)
+    assert t.uart_errors and not any(t.uart_errors.values())
+    ticks, flags = t.telemetry("flags")
+    assert len(ticks) >= 0.9 * t.t.shape[0] / res.design.telemetry_decimation
+    assert np.all(flags & 0x01)  # running throughout
+    assert res.harness["adc"]["channels_8_15"] > 0  # served by the harness, not simavr's model
+    assert not t.undriven_pins  # every bridge input is an output while running
+    assert t.enable[1:].all()
+
+
+def test_control_step_fits_the_cycle_budget(pil_and_sil) -> None:
+    """DESIGN.md: one control step <= 8000 cycles (0.5 ms, 25 % of a 500 Hz period)."""
+    res = pil_and_sil["res"]
+    tm = timing_summary(res.harness, res.design.control_rate_hz)
+    s = tm["step_cycles"]
+    assert s["count"] >= DURATION_S * res.design.control_rate_hz
+    assert s["max"] <= STEP_BUDGET_CYCLES, (
+        f"exo_app_tick takes {s['min']}/{s['median']}/{s['max']} cycles (min/median/max), "
+        f"budget {STEP_BUDGET_CYCLES}; hottest: {tm['step_profile'][:5]}"
+    )
+
+
+def test_no_control_tick_is_missed(pil_and_sil) -> None:
+    res = pil_and_sil["res"]
+    _, fault = res.trace.telemetry("fault")
+    assert not np.any(fault & 0x0010), "the firmware latched the overrun fault"
+    # A step longer than the period lets the next tick pass unserved.
+    period = res.harness["f_cpu"] / res.design.control_rate_hz
+    assert res.harness["step"]["max"] < period
+
+
+def test_stack_high_water_mark_is_measured_twice_and_fits_the_ram_budget(pil_and_sil) -> None:
+    res = pil_and_sil["res"]
+    st = res.harness["stack"]
+    # The harness's lowest SP and the firmware's own paint agree (the paint also covers boot).
+    assert 0 < st["max_depth"] <= st["painted_depth"] <= st["max_depth"] + 16
+    static = st["heap_start"] - 0x200  # .data + .bss (+ .noinit)
+    assert static + st["painted_depth"] <= 4096  # DESIGN.md: at most half of the 8 KB
+
+
+def test_pil_and_sil_agree_within_what_timing_explains(pil_and_sil) -> None:
+    res, sil, d = pil_and_sil["res"], pil_and_sil["sil"], pil_and_sil["design"]
+    assert res.trace.sub_duty is not None
+    tb = timing_bound(d, res.trace, sil, res.harness, res.trace.sub_duty.shape[1])
+    assert tb.ok, (
+        f"PIL-SIL deviation / bound = {tb.ratio:.3f} (> 1): more than timing explains "
+        f"(actuation delay {tb.actuation_delay_s * 1e3:.2f} ms, inputs up to "
+        f"{tb.input_age_s * 1e3:.1f} ms old)"
+    )
+    # The bound is not vacuous: the loop actually moved.
+    assert np.abs(sil.x[:, : d.n_mass]).max() > 10 * d.adc.metres_per_count
+
+
+def test_the_host_tools_talk_to_the_pil_firmware_over_its_pseudo_terminal(
+    tmp_path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`exo pil --pty`: the UART on a pty in real time; `exo host info --port` reads the
+    running design's hash from the AVR build, as it would from /dev/ttyACM0."""
+    import json
+    import threading
+    import time
+
+    from designer.cli import main
+    from firmware.testing import write_fixture
+
+    design_path = write_fixture(tmp_path / "design.json")
+    build = build_pil_firmware(design_path, tmp_path / "pil")
+    link = tmp_path / "ttyPIL"
+    done: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            done["res"] = run_pil(design_path, PilOptions(duration_s=2.0, amplitude=AMPLITUDE_N,
+                                                          pty_link=link), tmp_path / "pil", build)
+        except Exception as exc:  # reported by the assertion below
+            done["error"] = exc
+
+    th = threading.Thread(target=run)
+    th.start()
+    try:
+        deadline = time.monotonic() + 30
+        while not link.exists() and time.monotonic() < deadline and th.is_alive():
+            time.sleep(0.05)
+        assert link.exists(), done.get("error")
+        capsys.readouterr()
+        rc = main(["host", "info", "--port", str(link), "--baud", "1000000", "--timeout", "5",
+                   "--json"])
+        out = capsys.readouterr().out
+    finally:
+        th.join(timeout=120)
+    assert not th.is_alive()
+    assert "error" not in done, done.get("error")
+    assert rc == 0
+    assert json.loads(out)["design_hash"] == json.loads(design_path.read_text())["hash"]
+    assert done["res"].harness["uart"]["from_host"] > 0
