@@ -12,6 +12,7 @@ the fastest certified solver.  The adapter ``auto`` resolves to is printed last;
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,13 +42,20 @@ def main(argv: list[str] | None = None) -> int:
     model = build_model(cfg)
     rho, u_max = cfg.performance.rho, cfg.performance.u_max_N
     print(f"paper default: n_x = {model.n_x}, n_u = {model.n_u}; rho = {rho}, u_max = {u_max}")
+    load = os.getloadavg()
+    print(f"load average at start: {load[0]:.2f} on {os.cpu_count()} cores "
+          "(times scale with it; compare ratios)")
     rows = []
+    # "<solver>+u_max": the u_max LMI kept from the start, to measure what dropping it saves
+    names = [*args.solvers, f"{AUTO}+u_max"]
     for label, gamma, alpha in CASES:
-        for name in args.solvers:
+        for name in names:
+            solver, _, keep = name.partition("+")
             best = None
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
-                s = synthesize(model, np.array(gamma), alpha, rho=rho, u_max=u_max, solver=name)
+                s = synthesize(model, np.array(gamma), alpha, rho=rho, u_max=u_max, solver=solver,
+                               input_lmi="always" if keep else "auto")
                 wall = time.perf_counter() - t0
                 if best is None or wall < best[0]:
                     best = (wall, s)
@@ -63,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             mu = f"{s.mu:.7f}" if s.certified else "not certified"
             print(f"{label:<20} {name:<14} {wall:8.2f} {wall / fastest:6.2f} "
                   f"{s.record.iterations:6d} {s.record.status:<19} {mu:>13} {s.mu_solver:11.7f}")
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
     print(f"\nchoice: auto = {AUTO} ({ADAPTERS[AUTO].__name__}); every point above was "
           "certified from (P, K) in x coordinates, whatever the solver's status")
     return 0

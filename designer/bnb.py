@@ -615,9 +615,10 @@ def _direct_dual_solve(prob: LmiProblem) -> tuple[SolverResult, Any, float, floa
 
 
 # A dual point is used for bounds only when CVXOPT reports it this nearly feasible (its
-# relative residual) and its objective agrees with the primal one to REL_TOL.  CVXOPT stops
-# at "unknown" on most of these SDPs with residuals 1e-7..1e-5 and gaps ~1e-9.
+# relative residual).  CVXOPT stops at "unknown" on most of these SDPs with residuals
+# 1e-7..1e-5 and primal-dual gaps ~1e-9.
 DUAL_FEAS_TOL = 1e-5
+CHARGE_TOL = 1e-5
 
 
 def _cvxpy_dual_solve(prob: LmiProblem, solver: str) -> tuple[SolverResult, Any, float, float]:
@@ -656,59 +657,98 @@ def _cvxpy_dual_solve(prob: LmiProblem, solver: str) -> tuple[SolverResult, Any,
         (0.0 if ok else math.inf)
 
 
-def _decay_dual_solve(
+def _solve_chain(
     model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
-    u_max: float, p_min_eig: float,
-) -> tuple[Synthesis, NDArray[np.float64] | None, float, int]:
-    """The SDP of designer.lmi without the input LMI, keeping the decay LMI's multiplier.
+    u_max: float, prob: LmiProblem,
+) -> tuple[Synthesis | None, Any, float, int]:
+    """Solve ``prob`` by the direct CVXOPT form, then cvxpy+CVXOPT (robust KKT), then
+    cvxpy+Clarabel, until one attempt gives a certified point and one a usable dual.
 
-    Dropping the input LMI relaxes the problem, so its dual bound is a lower bound for the
-    problem with it.  Tries the direct CVXOPT solve, then cvxpy with CVXOPT's robust KKT
-    solver, then cvxpy with Clarabel, until one gives both a certified point and a usable
-    dual.  Returns the certified synthesis (from :func:`solve_mu` when no attempt certified a
-    point within the input bound), the dual charges z normalised on W (None when no dual was
-    usable), a valid lower bound on mu (0 when none), and the number of solver calls.
+    Returns the certified synthesis (None if no attempt certified one; without the input LMI
+    a point violating the input bound does not count), the decay multiplier of the first
+    usable dual (None if none), the lower bound on mu from that dual's objective (0 if none)
+    and the number of solver calls.
     """
-    prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
     attempts: tuple[Callable[[LmiProblem], tuple[SolverResult, Any, float, float]], ...] = (
         _direct_dual_solve,
         lambda p: _cvxpy_dual_solve(p, "CVXOPT"),
         lambda p: _cvxpy_dual_solve(p, "CLARABEL"),
     )
     syn: Synthesis | None = None
-    z: NDArray[np.float64] | None = None
+    Zu: Any = None
     mu_lower = 0.0
     calls = 0
     for attempt in attempts:
         res, Z, nu_dual, dinf = attempt(prob)
         calls += 1
+        # Weak duality needs a feasible dual point; CVXOPT's is feasible only to its residual,
+        # so a dual is trusted only when it is nearly feasible AND its objective meets the
+        # primal one (then both are the SDP optimum to the tolerance).  Without the input
+        # LMI the multiplier must also carry unit charge on W (<Z, Bd Bd'>/alpha = 1).
         usable = (
             Z is not None and dinf <= DUAL_FEAS_TOL and 0 < nu_dual < math.inf and res.nu > 0
             and abs(nu_dual - res.nu) <= REL_TOL * nu_dual
         )
-        if usable and z is None:
-            mu_lower = 1.0 / math.sqrt(nu_dual)
-            t = model.state_scaling()
-            Bz = model.Bd_all / t[:, None]
-            zz = np.clip(np.einsum("ji,jk,ki->i", Bz, Z, Bz) / alpha, 0.0, None)
-            tot = float(zz[w].sum())
-            if tot > 0:
-                z = zz / tot
+        if usable and not prob.with_input:
+            charge = float(np.sum(Z * (prob.Bd @ prob.Bd.T))) / prob.alpha
+            usable = abs(charge - 1.0) <= CHARGE_TOL
+        if usable and Zu is None:
+            Zu, mu_lower = Z, 1.0 / math.sqrt(nu_dual)
         if syn is None and res.P is not None:
             P, Y, K = _unscale(model, g, res)
             cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
-            if cert.certified and cert.input_ratio <= 1.0:
-                rec = SolveRecord("bnb_node", res.solver, res.status, res.iterations,
-                                  res.tolerance, res.wall_s)
+            if cert.certified:
+                stage = "bnb_node+input" if prob.with_input else "bnb_node"
+                rec = SolveRecord(stage, res.solver, res.status, res.iterations, res.tolerance,
+                                  res.wall_s)
                 syn = Synthesis(
                     inputs=g, disturbed=w, alpha=float(alpha), P=P, Y=Y, K=K, mu=cert.mu,
                     mu0=cert.mu0, mu1=cert.mu1, lmi_max_eig=cert.lmi_max_eig,
                     certified=cert.certified, record=rec,
                     mu_solver=1.0 / math.sqrt(res.nu) if res.nu > 0 else math.inf,
-                    input_active=False, input_ratio=cert.input_ratio, reason=cert.reason,
+                    input_active=prob.with_input, input_ratio=cert.input_ratio,
+                    reason=cert.reason,
                 )
-        if syn is not None and z is not None:
+            elif not prob.with_input and cert.input_ratio > 1.0:
+                # the relaxation's optimum breaks the input bound: only the problem with the
+                # input LMI can give the point; its dual is still this relaxation's
+                if Zu is not None:
+                    break
+                continue
+        if syn is not None and Zu is not None:
             break
+    return syn, Zu, mu_lower, calls
+
+
+def _decay_dual_solve(
+    model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
+    u_max: float, p_min_eig: float,
+) -> tuple[Synthesis, NDArray[np.float64] | None, float, int]:
+    """g(I, W) with a certified point, a lower bound from a dual, and the decay multiplier.
+
+    First the SDP of designer.lmi without the input LMI: a relaxation, so its dual objective
+    bounds mu from below, and its decay multiplier gives the transfer charges z (the module
+    text, item 4; the input LMI would break their scaling argument).  When its optimum
+    violates the input bound, the problem with the input LMI is solved as well: its point is
+    the certified one and its dual objective the tighter lower bound.  solve_mu is the last
+    resort for the point.  Returns (synthesis, z normalised on W or None, lower bound on mu,
+    solver calls).
+    """
+    prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
+    syn, Z, mu_lower, calls = _solve_chain(model, g, w, alpha, rho, u_max, prob)
+    z = None
+    if Z is not None:
+        t = model.state_scaling()
+        Bz = model.Bd_all / t[:, None]
+        zz = np.clip(np.einsum("ji,jk,ki->i", Bz, Z, Bz) / alpha, 0.0, None)
+        tot = float(zz[w].sum())
+        if tot > 0:
+            z = zz / tot
+    if syn is None:
+        prob_in = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=True)
+        syn, _, lower_in, c2 = _solve_chain(model, g, w, alpha, rho, u_max, prob_in)
+        calls += c2
+        mu_lower = max(mu_lower, lower_in)
     if syn is None:
         syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig)
         calls += 1
@@ -752,7 +792,7 @@ def sdp_evaluator(
         lower = dual_lower
         if syn.record.status == "optimal" and math.isfinite(syn.mu_solver):
             lower = max(lower, min(syn.mu_solver, mu))
-        lower *= 1.0 - REL_TOL
+        lower = min(lower, mu) * (1.0 - REL_TOL)
         return Evaluation(I, W, float(mu), float(lower), bool(syn.certified), z, syn, calls)
 
     return evaluate

@@ -1,9 +1,10 @@
 """``run_design``: run the configured method, verify what it returns, and write the artefact.
 
 The methods (A: all actuators, designer/alpha.py; B: SCA + slicing, designer/sca.py; C: branch
-and bound, designer/bnb.py) each return a :class:`~designer.lmi.MethodResult`.  Whatever they
-say, the design is verified here (designer/verify.py) before anything is written, and a
-design that fails is refused with :class:`~designer.exceptions.VerificationFailed`.
+and bound, designer/bnb.py) each return a :class:`~designer.lmi.MethodResult`; several
+periods (``periods.count > 1``) go to the rotation (designer/rotation.py).  Whatever they say,
+every period's design is verified here (designer/verify.py) before anything is written, and
+a design that fails is refused with :class:`~designer.exceptions.VerificationFailed`.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -82,6 +84,8 @@ class DesignRun:
         check).
     overrides : dict
         What the command line changed relative to the file.
+    wall_s : float
+        Wall time of design and verification.
     doc : dict
         The design.json document (hash included).
     """
@@ -99,6 +103,7 @@ class DesignRun:
     curve: list[tuple[float, float]]
     details: dict[str, Any]
     overrides: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
     doc: dict[str, Any] = field(default_factory=dict)
 
 
@@ -193,6 +198,7 @@ def run_design(
     method = method or cfg.design.method
     if method not in METHODS:
         raise ConfigError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
+    t0 = time.perf_counter()
     est = alpha_beta_gains(cfg.firmware.estimator_bandwidth_hz, cfg.firmware.control_rate_hz)
     model = build_model(cfg)
     if cfg.periods.count == 1:
@@ -221,7 +227,7 @@ def run_design(
         cfg=cfg, config_text=config_text, model=model, method=method, periods=periods,
         order=order, dwell_s=dwell, verification=vers, estimator=est,
         records=[dataclasses.asdict(r) for r in records], curve=curve, details=details,
-        overrides=dict(overrides or {}),
+        overrides=dict(overrides or {}), wall_s=time.perf_counter() - t0,
     )
     run.doc = _document(run)
     return run
@@ -323,5 +329,6 @@ def summary(run: DesignRun, out_dir: Path | None) -> dict[str, Any]:
         "verification_passed": run.doc["verification"]["passed"],
         "sampled_spectral_radius": smp["spectral_radius"],
         "mu_sampled": smp["mu_sampled"],
-        "wall_s": sum(r.get("wall_s") or 0.0 for r in run.doc["solver"]),
+        "solver_wall_s": sum(r.get("wall_s") or 0.0 for r in run.doc["solver"]),
+        "wall_s": run.wall_s,
     }

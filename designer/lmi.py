@@ -21,7 +21,8 @@ solved again with it.  Conventions: u = -K x, K = Y P^-1.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +44,9 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
+
+# The solver "auto" retries with when its first choice returns no certifiable point.
+FALLBACK = "CLARABEL"
 
 # The input LMI is imposed with u_max shrunk by this factor, so that a point the solver
 # returns at its tolerance still passes the exact check on the true u_max.
@@ -243,6 +247,25 @@ def solve_mu(
         rec = SolveRecord("stabilisability", "PBH", "unstabilisable", 0, 0.0,
                           time.perf_counter() - t0)
         return _infeasible(model, g, w, alpha, rec, "selection is not stabilisable (PBH test)")
+    args = (model, g, w, alpha, rho, u_max, p_min_eig, input_lmi, per_actuator)
+    first = _solve_with(mod, *args)
+    if first.certified or solver.lower() != "auto":
+        return first
+    # "auto" promises an answer a user can rely on: one retry with the other interior-point
+    # solver before a stabilisable selection is declared uncertifiable
+    second = _solve_with(adapter(FALLBACK), *args)
+    rec = second.record
+    wall = first.record.wall_s + rec.wall_s
+    merged = SolveRecord(rec.stage + "+fallback", rec.solver, rec.status,
+                         first.record.iterations + rec.iterations, rec.tolerance, wall)
+    return replace(second, record=merged)
+
+
+def _solve_with(
+    mod: ModuleType, model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float,
+    rho: float, u_max: float, p_min_eig: float, input_lmi: str, per_actuator: bool,
+) -> Synthesis:
+    """One adapter's attempt: drop-and-check on the input LMI, certified in x coordinates."""
     iterations = 0
     wall = 0.0
     cert: Certificate | None = None

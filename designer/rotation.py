@@ -15,11 +15,12 @@ selections once their values are known, and the thermal orbit is linear in the h
 
 Exactness: selections are generated in non-decreasing cost by a best-first branch and bound
 with SDP node bounds (the same bounds as method C, :mod:`designer.bnb`).  When every selection
-of cost below tau has been generated, any schedule that uses another one costs at least
-tau + (T - 1) c_min.  The MILP over the generated selections (HiGHS through scipy) is thus the
-global optimum as soon as its value is at most that bound; otherwise more selections are
-generated.  A time limit stops with the incumbent, the lower bound min(MILP value,
-tau + (T - 1) c_min) and the gap.
+of cost below tau has been generated, any schedule that uses another one costs at least the
+same MILP with one more, virtual, selection of cost tau that violates no constraint and heats
+nothing, used in at least one period (a relaxation of every such schedule).  The MILP over the
+generated selections (HiGHS through scipy) is thus the global optimum as soon as its value is
+at most that bound; otherwise more selections are generated.  A time limit stops with the
+incumbent, the lower bound min(MILP value, that bound) and the gap.
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ class _IncreasingSelections:
                 self._push(weight * k, 0, search.allowed, k, 0)
 
     def _push(self, key: float, L: int, U: int, k: int, stage: int) -> None:
-        # stage 0: cheap bound, 1: SDP bound, 2: exact leaf value
+        # stage 0: no bound yet, 1: cheap bound, 3: SDP bound, 2: exact leaf value
         self.counter += 1
         heapq.heappush(self.heap, (key, self.counter, L, U, k, stage))
 
@@ -149,9 +150,13 @@ class _IncreasingSelections:
                 continue
             if stage == 0:
                 cheap, _ = s.node_lower(L, U, k)
-                bound = max(cheap, self._sdp_bound(L, U)) + self.weight * k
-                self._push(max(key, bound), L, U, k, 1)
+                self._push(max(key, cheap + self.weight * k), L, U, k, 1)
                 continue
+            if stage == 1:
+                bound = self._sdp_bound(L, U) + self.weight * k
+                if bound > key * (1 + REL_TOL):
+                    self._push(bound, L, U, k, 3)
+                    continue
             free = U & ~L
             i = (free & -free).bit_length() - 1
             bit = 1 << i
@@ -211,14 +216,23 @@ def schedule_milp(
     *,
     drop: frozenset[str] = frozenset(),
     cuts: list[list[int]] | None = None,
+    unseen_cost: float | None = None,
 ) -> tuple[float, list[int]] | None:
     """The best cyclic assignment of candidates to periods, or None if none is feasible.
 
     ``drop`` names constraint groups to leave out (used to say which one makes a request
     impossible): ``forced``, ``consecutive``, ``rest``, ``thermal``.  ``cuts`` lists
     assignments (a candidate index per period) that are excluded (no-good cuts).
+    ``unseen_cost``: the value of the best schedule that uses, in at least one period, a
+    selection not in ``cands`` whose cost is at least ``unseen_cost`` -- a lower bound, since
+    that selection is relaxed to one that violates no constraint and heats nothing.
     """
     per = cfg.periods
+    if unseen_cost is not None:
+        n0 = len(cands[0].gamma) if cands else n_esa
+        virtual = Candidate(0, np.zeros(n0, dtype=bool), unseen_cost, unseen_cost,
+                            np.zeros(n0), None)  # type: ignore[arg-type]
+        cands = [*cands, virtual]
     T, M = per.count, len(cands)
     if M == 0:
         return None
@@ -234,7 +248,8 @@ def schedule_milp(
         on = set(per.forced_on[j]) if j < len(per.forced_on) and "forced" not in drop else set()
         for s, c in enumerate(cands):
             chosen = {i + 1 for i in np.flatnonzero(c.gamma)}
-            if chosen & off or not on <= chosen:
+            if (chosen & off or not on <= chosen) and not (unseen_cost is not None
+                                                           and s == M - 1):
                 upper[var(j, s)] = 0.0
     rows: list[Array] = []
     lo: list[float] = []
@@ -285,6 +300,12 @@ def schedule_milp(
                 rows.append(r)
                 lo.append(-np.inf)
                 hi.append(th.limit_C - th.ambient_C)
+    if unseen_cost is not None:
+        r = np.zeros(nv)
+        r[[var(j, M - 1) for j in range(T)]] = 1.0
+        rows.append(r)
+        lo.append(1.0)
+        hi.append(np.inf)
     for cut in cuts or []:
         r = np.zeros(nv)
         for j, sel in enumerate(cut):
@@ -378,6 +399,17 @@ def _switching(
     report.sim_max_force_jump_N = float(sim["max_force_jump_N"])
     report.sim_ok = ratio <= report.mu_switched * (1 + 1e-6)
     return report
+
+
+def _unseen_bound(
+    gen: _IncreasingSelections, cands: list[Candidate], cfg: Config, n: int
+) -> float:
+    """Lower bound on every schedule that uses a selection not generated yet."""
+    key = gen.next_key()
+    if not math.isfinite(key):
+        return math.inf
+    res = schedule_milp(cands, cfg, n, unseen_cost=key)
+    return math.inf if res is None else res[0]
 
 
 def _switching_ok(report: SwitchingReport, margin: float) -> bool:
@@ -501,8 +533,7 @@ def design_rotation(
                 "max_active with the damaged ESAs removed; allow more ESAs"
             )
         best = schedule_milp(cands, cfg, n)
-        c_min = cands[0].cost
-        unseen = gen.next_key() + (T - 1) * c_min if not exhausted else math.inf
+        unseen = _unseen_bound(gen, cands, cfg, n) if not exhausted else math.inf
         msg = (f"rotation: {len(cands)} selections, {search.sdps} SDPs, schedule "
                f"{'none' if best is None else f'{best[0]:.6g}'}, others >= {unseen:.6g}")
         log.append(msg)
@@ -530,7 +561,7 @@ def design_rotation(
         batch *= 2
     assert best is not None
     dwell = [per.length_s] * T
-    unseen = gen.next_key() + (T - 1) * cands[0].cost if not exhausted else math.inf
+    unseen = _unseen_bound(gen, cands, cfg, n) if not exhausted else math.inf
     cuts: list[list[int]] = []
     failures: list[str] = []
     verified = None

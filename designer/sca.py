@@ -1,33 +1,41 @@
 """Method B: the paper's Approach 1 - relax Gamma to [0, 1], successive convex approximation.
 
 At a fixed decay rate alpha (``design.alpha``, else the paper's Scenario B value 0.104) and
-with mu1 = 1 (exact by the scale invariance of the LMIs, for every fixed Gamma), the relaxed
-problem is
+with mu0 = 1 (exact by the scale invariance (P, Y, mu0, mu1) -> (sP, sY, mu0/s, s mu1) of the
+LMIs, for every fixed Gamma; mu^2 = mu1 then), the relaxed problem is
 
-    L* = min  mu0 + w sum(Gamma)   over P, Y, Gamma = diag(g), 0 <= g <= 1, mu0
-         s.t. [A P + P A' + alpha P - B Gamma Y - Y' Gamma B',  Bd(Gamma); . , -alpha mu0 I] <= 0,
-              [P - eps I, (C P - D Gamma Y)'; C P - D Gamma Y, I] >= 0,
+    L* = min  mu1 + w sum(g)   over P, Y, Gamma = diag(g), 0 <= g <= 1, mu1
+         s.t. [A P + P A' + alpha P - B Gamma Y - Y' Gamma B',  Bd(Gamma); . , -alpha I] <= 0,
+              [P - eps I, (C P - D Gamma Y)'; C P - D Gamma Y, mu1 I] >= 0,
+              [(u_max^2/rho^2) P, Y'; Y, I] >= 0,
 
 with Bd(Gamma) = B Gamma under the ``actuator`` disturbance model (the force error of a
-partly-on ESA is partly present) and the full Bd under ``external``.  Both bilinear terms
-are of the form s (U V' + V U'), which the paper splits as
+partly-on ESA is partly present) and the full Bd under ``external``.  The input LMI is the
+paper's, on Y itself: without it the relaxation is empty of information, because g_i -> 0
+with Y_i -> inf leaves every product Gamma Y unchanged (measured: L -> 1e-8 with all g_i -> 0
+on a 3-ESA chain under the actuator model).  Both bilinear terms are of the form
+s (U V' + V U'), which the paper splits as
 
     s (U V' + V U') = 1/2 (U + s V)(U + s V)' - 1/2 (U - s V)(U - s V)'
 
-(for the decay term U = B Gamma, V = Y', s = -1: the paper's P(Gamma, Y) - H(Gamma, Y)).
-The convex square enters through a Schur complement; the concave one is replaced by its
-linearisation at the previous iterate, a global over-estimator, so every SCA subproblem is
-a restriction of the relaxed problem: its optimum L_u,k is feasible for the relaxation, L_u,k
->= L*, and L_u,k does not increase (the previous point stays feasible).  The SCA therefore
-gives an UPPER bound L_u* on the relaxed L*; it proves no lower bound on L* or on the binary
-optimum.  The u_max LMI is left out of the relaxation (inactive at the paper's data, see
-:mod:`designer.alpha`); the recovered selection is certified by :func:`designer.lmi.solve_mu`
-with it.  Iterations stop when |L_k - L_{k-1}| < sca_tol |L_{k-1}| (relative, because mu0
-is ~0.1 on the paper's data and an absolute 1e-2 would stop after one step) or at
-sca_max_iter.
+(for the decay term U = B Gamma, V = Y', s = -1: the paper's P(Gamma, Y) - H(Gamma, Y); for
+the output term U = [0; D Gamma], V = [Y'; 0], s = +1).  The convex square enters through a
+Schur complement; the concave one is replaced by its linearisation at the previous iterate,
+a global over-estimator, so every SCA subproblem is a restriction of the relaxed problem: its
+optimum L_u,k is feasible for the relaxation, L_u,k >= L*, and L_u,k does not increase (the
+previous point stays feasible).  The SCA therefore gives an UPPER bound L_u* on the relaxed
+L*; it proves no lower bound on L* or on the binary optimum.  Iterations stop, as in the
+paper's Algorithm 1, when |L_k - L_{k-1}| < sca_tol (absolute) or at sca_max_iter.  On the
+paper's data L ~ 5e-3, so the default sca_tol = 1e-2 stops after the second subproblem;
+measured, further iterations only shrink every g_i by ~1.5 % each (L: 6.64e-3, 4.59e-3,
+4.52e-3, 4.45e-3, 4.39e-3, 4.32e-3) and keep the ranking (1, 2, 3, 4, 6, 7, 5, 8): the
+relaxation drifts along a direction where Gamma shrinks and Y grows until the input LMI on Y
+binds.  The relaxation keeps the 2-norm input LMI even when ``per_actuator_limit`` is set
+(it only ranks); the recovered selection is certified with the configured bound.
 
 Binary recovery (the paper's slicing): rank g decreasing and add ESAs until the certified
-mu^2 <= target_mu2; the ">= 0.5" rule's selection is certified and reported too.
+mu^2 <= target_mu2 (every candidate certified by :func:`designer.lmi.synthesize`); the
+">= 0.5" rule's selection is certified and reported too.
 """
 
 from __future__ import annotations
@@ -172,7 +180,7 @@ def sca_relaxation(
     weight : float
         The actuator weight w of the objective mu0 + w sum(g).
     max_iter, tol : int, float
-        Stopping rule: |L_k - L_{k-1}| < tol |L_{k-1}|, or max_iter subproblems.
+        Stopping rule: |L_k - L_{k-1}| < tol, or max_iter subproblems.
     solver : str
         A cvxpy conic solver name for the subproblems.  CVXOPT by default: with Clarabel the
         SCA values were seen to rise between iterations (0.0126 -> 0.0171 on a 3-ESA chain),
@@ -223,7 +231,7 @@ def sca_relaxation(
         if progress is not None:
             progress(f"SCA {k + 1}: L = {L:.6g}, Gamma = {np.round(g0, 3).tolist()} "
                      f"({wall:.2f} s)")
-        if len(history) >= 2 and abs(history[-1] - history[-2]) < tol * abs(history[-2]):
+        if len(history) >= 2 and abs(history[-1] - history[-2]) < tol:
             converged = True
             break
     objective = history[-1] if history else float("nan")

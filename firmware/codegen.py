@@ -175,7 +175,7 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "pwm_timer_set": sum(1 << t_ for t_ in {p[1] for p in pins.pwm}),
         "dir_pins": [p[0] for p in pins.dir], "dir_ports": [f"'{p[1]}'" for p in pins.dir],
         "dir_bits": [p[2] for p in pins.dir], "enable": pins.enable,
-        "adc_channels": list(pins.adc_channels),
+        "adc_channels": list(pins.adc_channels), "can": bool(fw.get("can", False)),
         "dwell_ticks": [max(1, round(s * t["rate"])) for s in d.dwell_s],
         "compensate": int(d.compensate_offset), "duty_gain": fmt.duty_gain,
         "duty_offset": fmt.duty_offset, "duty_shift": fmt.duty_shift,

@@ -14,7 +14,7 @@ from typing import Any
 
 from designer.exceptions import ExoUserError
 
-__all__ = ["SPEC_PATH", "Field", "Frame", "Spec", "load_spec"]
+__all__ = ["SPEC_PATH", "CanSpec", "Field", "Frame", "Spec", "load_spec"]
 
 SPEC_PATH = Path(__file__).parent / "protocol" / "protocol.toml"
 SCALAR_SIZE = {"u8": 1, "i8": 1, "u16": 2, "i16": 2, "u32": 4, "i32": 4, "f32": 4}
@@ -47,6 +47,16 @@ class Frame:
 
 
 @dataclass(frozen=True)
+class CanSpec:
+    host_to_device_base: int
+    device_to_host_base: int
+    counter_bits: int
+    index_bits: int
+    first_segment_data: int
+    next_segment_data: int
+
+
+@dataclass(frozen=True)
 class Spec:
     version: int
     max_frame_bytes: int
@@ -54,6 +64,7 @@ class Spec:
     frames: tuple[Frame, ...]
     results: dict[str, int]
     faults: dict[str, int]
+    can: CanSpec
 
     @property
     def header_len(self) -> int:
@@ -99,4 +110,5 @@ def load_spec(dims: dict[str, int], path: Path = SPEC_PATH) -> Spec:
         frames=frames,
         results={k: int(v) for k, v in raw["results"].items()},
         faults={k: int(v) for k, v in raw["faults"].items()},
+        can=CanSpec(**{k: int(v) for k, v in raw["can"].items()}),
     )

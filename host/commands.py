@@ -119,6 +119,13 @@ def _run(args: argparse.Namespace) -> int:
     )
     daemon = Daemon(transport, _socket(args), args.log, make_view(sys.stdout), options, spec)
     daemon.open()  # user errors (port, socket, log) raise here, before any signal handling
+    log = (
+        f"{daemon.log.csv_path} and {daemon.log.mcap_path}" if daemon.log else "nothing (no --log)"
+    )
+    print(
+        f"exo host: {transport.describe()}; commands on {daemon.socket_path}; recording {log}",
+        flush=True,
+    )
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: Any) -> None:

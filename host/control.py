@@ -107,6 +107,13 @@ class ControlServer:
         self.path = Path(path)
         _check_path(self.path)
         self.path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        owner = self.path.parent.stat().st_uid
+        if owner != os.getuid():
+            raise LinkError(
+                f"the control socket directory {self.path.parent} belongs to uid {owner}, not "
+                "to you: another user could command your board; pass a --socket in a directory "
+                "of yours"
+            )
         if self.path.exists() or self.path.is_symlink():
             if not stat.S_ISSOCK(self.path.lstat().st_mode):
                 raise LinkError(

@@ -219,6 +219,26 @@ class DeviceEmulator:
                 n = 0
             self.dropped_bytes += len(data) - n
 
+    def write_all(self, data: bytes, timeout: float = 60.0) -> None:
+        """Put every byte of a bulk stream on the line, waiting for the reader (tests).
+
+        Unlike :meth:`write_bytes` nothing is dropped; silence the emulator first
+        (``telemetry_enabled``, ``answer_commands``) so that no frame is cut by its own output.
+        """
+        view = memoryview(data)
+        deadline = time.monotonic() + timeout
+        while view:
+            with self._lock:
+                master = self._master
+            if master is None or time.monotonic() > deadline:
+                raise TimeoutError(f"{len(view)} bytes not written")
+            select.select([], [master], [], 0.2)
+            try:
+                n = os.write(master, view[:4096])
+            except BlockingIOError:
+                continue
+            view = view[n:]
+
     def _write_raw(self, raw: bytes) -> None:
         if self._can is not None:
             self._can.send(raw)

@@ -55,6 +55,11 @@ def log_paths(base: Path | str) -> tuple[Path, Path]:
 
 def to_jsonable(value: Any) -> Any:
     """Bytes as hex, non-finite floats as ``None`` (JSON has no NaN), containers recursively."""
+    kind = type(value)
+    if kind is int or kind is str:
+        return value
+    if kind is list and all(type(v) is int for v in value):  # the telemetry arrays: as they are
+        return value
     if isinstance(value, bytes | bytearray):
         return value.hex()
     if isinstance(value, float) and not math.isfinite(value):

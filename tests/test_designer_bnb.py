@@ -332,7 +332,8 @@ def test_symmetry_group_exact_on_symmetric_weights():
         m0 = dataclasses.replace(m, D=_symmetric_D(m))
         g = network_symmetry_group(m0)
         assert g.order == order and not g.rejected
-        ev = sdp_evaluator(m0, ALPHA, rho=RHO, u_max=UMAX)
+        # u_max large enough for the input bound to stay inactive (one SDP per selection)
+        ev = sdp_evaluator(m0, ALPHA, rho=RHO, u_max=1e5)
         S = 0b0011 if fibres == 1 else 0b0110
         if not is_stabilisable(m0.A, m0.Bu[:, mask_to_gamma(S, 4)]):
             S = 0b0111

@@ -124,15 +124,19 @@ def test_design_default_method_c(tmp_path: Path) -> None:
     assert p0["bounds"]["gap"] == 0  # proven
 
 
-def test_damaged_esas_stay_off(tmp_path: Path) -> None:
+def test_damaged_esas_stay_off_and_the_old_output_is_replaced(tmp_path: Path) -> None:
     (tmp_path / "small.toml").write_text(SMALL)
     out = tmp_path / "d"
+    out.mkdir()
+    (out / "stale.txt").write_text("from an earlier run")
     proc = _exo(["design", "small.toml", "--method", "C", "--damaged", "2", "--out", str(out)],
                 tmp_path)
     assert proc.returncode == 0, proc.stderr
+    assert not (out / "stale.txt").exists()  # the folder is replaced as a whole
     doc = _check_artefact(out, 3, 12)
     assert doc["periods"][0]["gamma"][1] == 0
     assert doc["config"]["periods"]["damaged"] == [2]
+    assert doc["overrides"]["periods.damaged"] == [2]
 
 
 def test_design_method_b(tmp_path: Path) -> None:
@@ -152,17 +156,6 @@ def test_design_method_b(tmp_path: Path) -> None:
     assert doc["periods"][0]["mu"] ** 2 <= 0.4
 
 
-def test_an_existing_output_is_replaced_whole(tmp_path: Path) -> None:
-    (tmp_path / "small.toml").write_text(SMALL)
-    out = tmp_path / "o"
-    out.mkdir()
-    (out / "stale.txt").write_text("from an earlier run")
-    proc = _exo(["design", "small.toml", "--method", "A", "--out", str(out)], tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert not (out / "stale.txt").exists()
-    _check_artefact(out, 3, 12)
-
-
 def test_a_design_failing_verification_is_not_written(tmp_path: Path) -> None:
     """An estimator too slow for the gains: the sampled loop is unstable, exit 1."""
     slow = SMALL.replace("[firmware]\n", "[firmware]\nestimator_bandwidth_hz = 0.5\n")
@@ -178,15 +171,41 @@ def test_a_design_failing_verification_is_not_written(tmp_path: Path) -> None:
 def test_pareto_table_and_plot(tmp_path: Path) -> None:
     (tmp_path / "small.toml").write_text(SMALL)
     out = tmp_path / "p"
-    proc = _exo(["pareto", "small.toml", "--out", str(out), "--json"], tmp_path)
+    proc = _exo(["pareto", "small.toml", "--out", str(out)], tmp_path)
     assert proc.returncode == 0, proc.stderr
-    doc = json.loads(proc.stdout)
+    assert "Pareto front" in proc.stdout
+    doc = json.loads((out / "pareto.json").read_text())
     assert [r["k"] for r in doc["rows"]] == [1, 2, 3]
     assert doc["alpha"] == 0.1 and doc["proven"]
+    # k = 1: ESA 1 beats ESA 3 (the paper's D breaks the mirror) and ESA 2 cannot stabilise
+    assert doc["rows"][0]["esas"] == [1]
+    assert doc["rows"][0]["mu"] == pytest.approx(0.1810, rel=2e-3)
     assert (out / "pareto.png").stat().st_size > 0
-    assert json.loads((out / "pareto.json").read_text())["rows"] == doc["rows"]
-    plain = _exo(["pareto", "small.toml", "--out", str(out)], tmp_path)
-    assert plain.returncode == 0 and "Pareto front" in plain.stdout
+
+
+def test_rotation_of_two_periods(tmp_path: Path) -> None:
+    """periods.count > 1: the rotation's schedule is written with every period verified."""
+    rot = SMALL.replace(
+        "[firmware]\n",
+        "[periods]\ncount = 2\nlength_s = 120.0\nmax_active = 2\nmax_consecutive_on = 1\n"
+        "[firmware]\n",
+    ).replace("target_mu2 = 0.4\n", "actuator_weight = 0.01\n")
+    (tmp_path / "rot.toml").write_text(rot)
+    out = tmp_path / "r"
+    proc = _exo(["design", "rot.toml", "--out", str(out), "--json"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "design.json").read_text())
+    assert doc["hash"] == canonical_hash(doc)
+    assert len(doc["periods"]) == 2 and doc["schedule"]["order"] == [0, 1]
+    assert doc["schedule"]["dwell_s"] == [120.0, 120.0]
+    g0, g1 = (np.asarray(p["gamma"]) for p in doc["periods"])
+    assert not np.any(g0 & g1)  # max_consecutive_on = 1: no ESA on in both periods
+    ver = doc["verification"]
+    assert ver["passed"] and len(ver["periods"]) == 2 and ver["switching"]["stable"]
+    assert all(v["sampled"]["spectral_radius"] < 1 for v in ver["periods"])
+    from firmware.design_io import parse_design
+
+    assert parse_design(doc).n_periods == 2
 
 
 def test_config_show_and_list(tmp_path: Path) -> None:

@@ -160,6 +160,10 @@ def test_input_lmi_dropped_then_enforced_when_active():
     assert tight.certified, tight.reason
     assert tight.input_ratio <= 1.0
     assert tight.mu > free.mu
+    # the direct conic form and the cvxpy statement of the input LMI agree
+    ref = synthesize(model, [1, 1], 0.15, rho=RHO, u_max=u_tight, solver="CLARABEL",
+                     input_lmi="always")
+    assert ref.mu == pytest.approx(tight.mu, rel=1e-3)
 
 
 def test_external_disturbance_model_disturbs_every_channel():

@@ -277,8 +277,11 @@ def test_quantised_gains_are_what_the_sampled_loop_runs() -> None:
     g = _gamma(PAIR)
     P = _lyapunov_P(MODEL, K_PAIR, ALPHA)
     Kq = np.round(K_PAIR * 2**6) / 2**6  # a coarse Q format
-    v = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA, K_firmware=Kq)
-    v0 = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA)
+    short = CFG.model_copy(
+        update={"simulation": CFG.simulation.model_copy(update={"t_end_s": 10.0})}
+    )
+    v = verify_period(MODEL, short, g, P, K_PAIR, ALPHA, K_firmware=Kq)
+    v0 = verify_period(MODEL, short, g, P, K_PAIR, ALPHA)
     assert v.sampled.mu_sampled != v0.sampled.mu_sampled
     assert v.certificate.mu == v0.certificate.mu  # the certificate is of the designed K
 

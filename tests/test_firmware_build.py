@@ -74,3 +74,22 @@ def test_pil_variant_and_step_cycles(built) -> None:
     assert m.static_ram + m.stack_used <= RAM_BUDGET
     # the static estimate must not be below what was measured
     assert rep.stack_bytes >= m.stack_used - 8
+
+
+def test_can_build_for_the_avr(tmp_path: Path) -> None:
+    from firmware.testing import fixture_design, variant_config
+
+    cfg, text = variant_config(can=True)
+    design = write_fixture(tmp_path / "design.json", fixture_design(cfg, text))
+    rep, _ = build(design, tmp_path / "out", sil=False)
+    assert rep.ok(), rep.text()
+    syms = subprocess.run(["avr-nm", str(rep.elf)], capture_output=True, text=True,
+                          check=True).stdout
+    assert " hal_can_poll" in syms and " hal_avr_can_init" in syms
+
+
+def test_no_can_code_without_can(built) -> None:
+    _, rep = built
+    syms = subprocess.run(["avr-nm", str(rep.elf)], capture_output=True, text=True,
+                          check=True).stdout
+    assert "hal_can_poll" not in syms

@@ -221,3 +221,125 @@ def test_telemetry_and_commands(built) -> None:
     tel = dec.frames(sil.read())[-1]
     assert tel["flags"] & 0x01 and not tel["flags"] & 0x04  # running
     assert any(v != 0 for v in tel["u"])
+
+
+# ------------------------------------------------------------------ CAN transport
+CAN = SPEC["can"]
+
+
+def can_segments(raw: bytes, base: int, counter: int) -> list[tuple[int, bytes]]:
+    """The spec's segmentation, written from protocol.toml's comment."""
+    can_id = base + raw[1]
+    top = counter << CAN["index_bits"]
+    first, nxt = CAN["first_segment_data"], CAN["next_segment_data"]
+    out = [(can_id, bytes((top, len(raw))) + raw[:first])]
+    for k, start in enumerate(range(first, len(raw), nxt), 1):
+        out.append((can_id, bytes((top | k,)) + raw[start:start + nxt]))
+    return out
+
+
+def can_reassemble(frames: list[tuple[int, bytes]]) -> list[bytes]:
+    msgs, part = [], {}
+    imask = (1 << CAN["index_bits"]) - 1
+    for can_id, d in frames:
+        assert CAN["device_to_host_base"] <= can_id < CAN["device_to_host_base"] + 256
+        ctr, idx = d[0] >> CAN["index_bits"], d[0] & imask
+        if idx == 0:
+            assert can_id not in part, "a message started before the last one ended"
+            part[can_id] = [ctr, 1, d[1], bytearray(d[2:])]
+        else:
+            p = part[can_id]
+            assert (p[0], p[1]) == (ctr, idx), "segment out of order"
+            p[3] += d[1:]
+            p[1] += 1
+        p = part[can_id]
+        assert len(d) <= 8 and len(p[3]) <= p[2]
+        if len(p[3]) == p[2]:
+            msgs.append(bytes(p[3]))
+            del part[can_id]
+    assert not part, "an unfinished message"
+    return msgs
+
+
+@pytest.fixture(scope="module")
+def can_sil(tmp_path_factory: pytest.TempPathFactory) -> Sil:
+    from firmware.testing import variant_config
+
+    d = tmp_path_factory.mktemp("can")
+    cfg, text = variant_config(can=True)
+    codegen(write_fixture(d / "design.json", fixture_design(cfg, text)), d / "generated")
+    r = subprocess.run(["make", "-s", "-C", str(ROOT / "firmware"), "sil",
+                        f"GENERATED_DIR={d / 'generated'}", f"BUILD_DIR={d}"],
+                       capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert r.returncode == 0, r.stderr
+    h = (d / "generated" / "exo_protocol.h").read_text()
+    for key, macro in [("host_to_device_base", "H2D_BASE"), ("device_to_host_base", "D2H_BASE"),
+                       ("index_bits", "INDEX_BITS"), ("first_segment_data", "FIRST_DATA")]:
+        assert re.search(rf"#define EXO_CAN_{macro} (0x[0-9A-F]+|\d+)u", h)
+        assert int(re.search(rf"#define EXO_CAN_{macro} (0x[0-9A-F]+|\d+)u", h).group(1), 0) \
+            == CAN[key]
+    s = Sil(d / "sil" / "libexo_sil.so")
+    s.L.sil_can_read.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    s.L.sil_can_write.argtypes = [ctypes.c_uint16, ctypes.c_char_p, ctypes.c_uint8]
+    s.L.sil_can_segment_drops.restype = ctypes.c_uint16
+    return s
+
+
+def _can_drain(s: Sil) -> list[tuple[int, bytes]]:
+    out = []
+    cid, dlc, data = ctypes.c_uint16(), ctypes.c_uint8(), (ctypes.c_uint8 * 8)()
+    while s.L.sil_can_read(ctypes.byref(cid), data, ctypes.byref(dlc)):
+        out.append((cid.value, bytes(data[:dlc.value])))
+    return out
+
+
+def _can_send(s: Sil, frames: list[tuple[int, bytes]]) -> None:
+    for can_id, d in frames:
+        assert s.L.sil_can_write(can_id, d, len(d)) == 1
+
+
+def test_can_carries_the_same_frames_as_serial(can_sil: Sil) -> None:
+    s = can_sil
+    s.L.sil_reset(1)
+    s.adc([512] * 16)
+    for _ in range(10):
+        s.L.sil_tick()
+    serial = [cobs_decode(p) for p in s.read().split(b"\x00")[:-1]]
+    frames = _can_drain(s)
+    assert can_reassemble(frames) == serial  # the same bytes, in the same order
+    assert len(serial) == 3  # info at boot, two telemetry frames
+    tel = [f for f in frames if f[0] == CAN["device_to_host_base"] + 0x01]
+    assert len(tel) == 2 * (1 + -(-(len(serial[1]) - 6) // 7))  # 15 segments each
+    # the message counter advances per CAN id
+    assert {f[1][0] >> 6 for f in tel} == {0, 1}
+
+
+def test_commands_over_can(can_sil: Sil) -> None:
+    s = can_sil
+    s.L.sil_reset(1)
+    s.adc([512] * 16)
+    s.L.sil_tick()
+    s.read()
+    _can_drain(s)
+    ping = cobs_decode(encode_command("ping", 3, token=0x01020304)[:-1])
+    start = cobs_decode(encode_command("start", 4)[:-1])
+    _can_send(s, can_segments(ping, CAN["host_to_device_base"], 0)
+              + can_segments(start, CAN["host_to_device_base"], 0))
+    s.L.sil_tick()
+    dec = Decoder({"NX": 32, "NU": 8})
+    replies = [dec.decode(m) for m in can_reassemble(_can_drain(s))]
+    assert [r["name"] for r in replies][:2] == ["pong", "ack"]
+    assert replies[0]["token"] == 0x01020304 and replies[1]["result"] == 0
+    assert s.state()[4] & 0x01  # running
+    # a message that lost its middle segment is dropped and counted, never executed
+    stop = cobs_decode(encode_command("stop", 5)[:-1])
+    segs = can_segments(stop, CAN["host_to_device_base"], 1)
+    assert len(segs) == 2
+    before = s.L.sil_can_segment_drops()
+    _can_send(s, segs[1:])  # no segment 0
+    s.L.sil_tick()
+    assert s.L.sil_can_segment_drops() == before + 1
+    assert s.state()[4] & 0x01  # still running: the broken stop did nothing
+    _can_send(s, segs)
+    s.L.sil_tick()
+    assert not s.state()[4] & 0x01  # the whole stop arrived

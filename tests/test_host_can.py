@@ -14,9 +14,10 @@ from host.can_link import CanTransport
 from host.can_segments import CanReassembler, CanSegmenter, segment_count
 from host.codec import FrameDecoder, FrameEncoder, LinkCounters
 from host.control import request
-from host.daemon import Daemon
+from host.daemon import Daemon, DaemonOptions
 from host.emulator import DeviceEmulator
 from host.errors import LinkError
+from host.logread import read_csv_log
 from host.spec import Dims, default_spec
 
 SPEC = default_spec()
@@ -148,3 +149,43 @@ def test_missing_can_interface_is_a_clear_error(capsys, tmp_path):
     assert code == 2 and "cannot open CAN channel 'exo-missing0'" in err and "Traceback" not in err
     assert main(["host", "run", "--can", "socketcan", "--socket", str(tmp_path / "s.sock")]) == 2
     assert "INTERFACE:CHANNEL" in capsys.readouterr().err
+
+
+def test_can_bus_failure_is_survived_and_recorded(tmp_path):
+    """A bus error (interface down) closes the link; the daemon reopens it and logs the gap."""
+    channel = f"exo-{uuid.uuid4().hex[:8]}"
+    with DeviceEmulator() as emu:
+        emu.start_can("virtual", channel)
+        transport = CanTransport("virtual", channel, SPEC, LinkCounters())
+        daemon = Daemon(
+            transport,
+            None,
+            tmp_path / "canlog",
+            options=DaemonOptions(retry_min=0.05, retry_max=0.1),
+        )
+        daemon.start()
+        try:
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and daemon.type_counts.get("telemetry", 0) < 10:
+                time.sleep(0.02)
+            bus = transport._bus
+            assert bus is not None
+
+            def broken(timeout=None):
+                raise can.CanOperationError("network is down")
+
+            bus.recv = broken  # the next receive fails as a socketcan bus that went down does
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and daemon.reconnects < 1:
+                time.sleep(0.02)
+            before = daemon.type_counts["telemetry"]
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and daemon.type_counts["telemetry"] < before + 10:
+                time.sleep(0.02)
+            assert daemon.up and daemon.type_counts["telemetry"] >= before + 10
+        finally:
+            daemon.stop()
+    names = [
+        r["type"] for r in read_csv_log(tmp_path / "canlog.csv").rows if r["record"] == "event"
+    ]
+    assert "link_down" in names and names.count("link_up") == 2

@@ -6,6 +6,7 @@ import random
 import struct
 import time
 import tomllib
+from dataclasses import dataclass
 
 import pytest
 
@@ -86,6 +87,13 @@ def test_cobs_roundtrip_and_no_zeros(n):
         assert cobs_decode(enc) == data
 
 
+def test_cobs_decodes_the_encoding_without_trailing_code():
+    """Encoders differ on a final 254-byte block (with or without a trailing 0x01): both decode."""
+    data = bytes(range(1, 255))
+    assert cobs_decode(b"\xff" + data) == data
+    assert cobs_decode(b"\xff" + data + b"\x01") == data
+
+
 def test_cobs_rejects_bad_codes():
     assert cobs_decode(b"\x05ab") is None  # code points past the end
     assert cobs_decode(b"\x02a\x00") is None  # a zero inside
@@ -145,18 +153,30 @@ def _raw(version: int, type_id: int, seq: int, payload: bytes) -> bytes:
     return body + struct.pack("<I", crc32(body))
 
 
-def test_100k_corrupted_frames_no_false_frame_counters_right():
-    """>= 100,000 corrupted frames mixed with clean ones: every clean frame and nothing else."""
-    rng = random.Random(20261213)
+@dataclass
+class CorruptedStream:
+    """A serial byte stream of clean and corrupted telemetry frames, and what it must yield."""
+
+    wire: bytes
+    clean: list[tuple[int, bytes]]  # (seq, payload) of every clean frame, in order
+    expected: dict[str, int]  # exact minimum count per rejection kind
+    n_corrupt: int
+    bad_pieces: int  # non-empty pieces between delimiters that are not clean frames
+
+
+def corrupted_stream(n_frames: int, rng: random.Random, first_seq: int = 0) -> CorruptedStream:
+    """About half the frames damaged, each one way: wrong version, unknown type, wrong size,
+    a bit flipped under the CRC, a bad COBS code, or random wire damage (bit flips, a dropped or
+    inserted byte, truncation, garbage). The first and last frames are clean.
+    """
     tel_layout = SPEC.by_name("telemetry").layout(DIMS)
     payloads = [tel_layout.pack(sample_fields("telemetry", k=k)) for k in range(64)]
-    n_frames = 210_000
     expected = {"version": 0, "unknown_type": 0, "crc": 0, "length": 0, "cobs": 0}
     clean: list[tuple[int, bytes]] = []
     wire = bytearray()
     n_corrupt = 0
     for i in range(n_frames):
-        seq = i & 0xFFFF
+        seq = (first_seq + i) & 0xFFFF
         payload = payloads[i & 63]
         raw = _raw(1, 0x01, seq, payload)
         if i == 0 or i == n_frames - 1 or rng.random() < 0.48:
@@ -208,6 +228,16 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
         wire += b"\x00"
     wire = bytes(wire)
     bad_pieces = sum(1 for p in wire.split(b"\x00") if p) - len(clean)
+    return CorruptedStream(wire, clean, expected, n_corrupt, bad_pieces)
+
+
+def test_100k_corrupted_frames_no_false_frame_counters_right():
+    """>= 100,000 corrupted frames mixed with clean ones: every clean frame and nothing else."""
+    rng = random.Random(20261213)
+    n_frames = 210_000
+    stream = corrupted_stream(n_frames, rng)
+    wire, clean, expected, n_corrupt = stream.wire, stream.clean, stream.expected, stream.n_corrupt
+    bad_pieces = stream.bad_pieces
     assert n_corrupt >= 100_000
 
     counters = LinkCounters()
@@ -215,7 +245,7 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
     dec = FrameDecoder(dims=DIMS, counters=counters)
     accepted = []
     pos = 0
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     while pos < len(wire):
         step = rng.randint(1, 4096)
         for raw in deframer.feed(wire[pos : pos + step]):
@@ -223,7 +253,7 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
             if frame is not None:
                 accepted.append((frame.seq, frame.payload))
         pos += step
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
 
     assert accepted == clean  # zero false frames, zero clean frames lost
     assert counters.accepted == len(clean)
@@ -236,9 +266,10 @@ def test_100k_corrupted_frames_no_false_frame_counters_right():
     assert counters.rx_bytes == len(wire)
     print(
         f"{n_frames} frames ({n_corrupt} corrupted, {len(wire)} bytes) decoded in "
-        f"{elapsed:.2f} s: {counters.as_dict()}"
+        f"{elapsed:.2f} s ({cpu:.2f} s CPU): {counters.as_dict()}"
     )
-    assert elapsed < 20.0, f"decoding {n_frames} frames took {elapsed:.1f} s"
+    # CPU time, not wall time: the bound must hold on a loaded 2-core machine too
+    assert cpu < 20.0, f"decoding {n_frames} frames took {cpu:.1f} s of CPU"
 
 
 def test_garbage_without_zeros_is_bounded_and_counted_once():

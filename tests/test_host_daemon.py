@@ -358,3 +358,63 @@ def view_rates(a: dict, b: dict) -> dict:
     from host.view import rates
 
     return rates(a, b)
+
+
+def test_a_failure_inside_the_loop_is_recorded_and_the_daemon_carries_on(rig_factory, monkeypatch):
+    rig = rig_factory()
+    d = rig.daemon
+    assert wait_for(lambda: d.type_counts.get("telemetry", 0) >= 5)
+    original = d._record
+    calls = {"n": 0}
+
+    def flaky(frame):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("injected")
+        original(frame)
+
+    monkeypatch.setattr(d, "_record", flaky)
+    assert wait_for(lambda: calls["n"] > 20)
+    assert d.internal_errors == 1 and rig.cli("send", "ping") == 0
+    rig.close()
+    errors = [r for r in read_csv_log(rig.log.with_suffix(".csv")).rows if r["type"] == "error"]
+    assert len(errors) == 1 and "injected" in errors[0]["data"]["error"]
+
+
+def test_bulk_corrupted_stream_through_the_daemon(rig_factory):
+    """16,000 frames, half of them damaged, through the pty into the running daemon and its log."""
+    import random
+
+    from test_host_codec import corrupted_stream, sample_fields
+
+    from host.codec import FrameEncoder
+    from host.spec import Dims
+
+    emu = DeviceEmulator(boot_info=False)
+    emu.telemetry_enabled = False
+    emu.answer_commands = False
+    rig = rig_factory(emu)
+    d = rig.daemon
+    info = FrameEncoder("device_to_host", SPEC, Dims(32, 8)).encode(
+        "info", sample_fields("info"), seq=0
+    )
+    stream = corrupted_stream(16_000, random.Random(5), first_seq=1)
+    wire = FrameEncoder.cobs(info) + stream.wire
+    emu.write_all(wire)
+    assert wait_for(lambda: d.counters.rx_bytes >= len(wire), timeout=60)
+    assert wait_for(lambda: d.counters.accepted == 1 + len(stream.clean))
+    rig.close()
+    c = d.counters
+    assert c.rejected == stream.bad_pieces and c.lost == stream.n_corrupt
+    assert (c.version, c.unknown_type) == (
+        stream.expected["version"],
+        stream.expected["unknown_type"],
+    )
+    assert d.internal_errors == 0
+    layout = SPEC.by_name("telemetry").layout(Dims(32, 8))
+    logged = [
+        (r["seq"], layout.pack(r["data"]))
+        for r in read_csv_log(rig.log.with_suffix(".csv")).rows
+        if r["type"] == "telemetry"
+    ]
+    assert logged == stream.clean

@@ -174,3 +174,61 @@ def test_readers_recover_any_truncation(short_tmp):
         cut_csv.write_bytes(text[: int(len(text) * frac)])
         rows = read_csv_log(cut_csv)
         assert rows.torn_tail == (not text[: int(len(text) * frac)].endswith(b"\n"))
+
+
+def test_live_view_on_a_terminal(short_tmp):
+    """stdout a terminal: the daemon redraws a live screen (states, inputs, rates, counters)."""
+    import pty as pty_mod
+    import select
+
+    sock = short_tmp / "h.sock"
+    with DeviceEmulator() as emu:
+        port = emu.start_pty(short_tmp / "tty")
+        master, slave = pty_mod.openpty()
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "designer.cli",
+                "host",
+                "run",
+                "--port",
+                port,
+                "--socket",
+                str(sock),
+            ],
+            cwd=ROOT,
+            stdout=slave,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+        )
+        os.close(slave)
+        screen = b""
+        try:
+            _wait_socket(sock, proc)
+            assert request(sock, {"op": "send", "command": "start"})["ok"]
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and screen.count(b"\x1b[H\x1b[J") < 6:
+                ready, _, _ = select.select([master], [], [], 0.2)
+                if ready:
+                    screen += os.read(master, 65536)
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+            proc.stderr.close()  # type: ignore[union-attr]
+            os.close(master)
+    last = screen.split(b"\x1b[H\x1b[J")[-2].decode()
+    for text in (
+        "link      UP",
+        "design    a0a1a2a3",
+        "flags running,auto",
+        "positions (mm)",
+        "forces (N)",
+        "rejected  crc 0",
+        "frames/s",
+    ):
+        assert text in last, (text, last)
+    assert proc.returncode == 0

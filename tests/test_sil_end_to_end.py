@@ -3,13 +3,15 @@
 Two programs talk through a real pseudo-terminal exactly as on the bench: ``exo sil --pty``
 (the native firmware in lockstep with the plant, paced to real time) and ``exo host run``
 (the daemon, which opens the pty with pyserial).  Commands go through ``exo host send``.
-Checked: every telemetry frame the daemon logged equals the SIL's own trace at that tick bit
+Checked: ``exo host info`` reports the hash of the design.json the SIL was built from; every
+telemetry frame the daemon logged equals the SIL's own trace at that tick bit
 for bit (x_hat, u, flags, fault, period), in both the CSV and the MCAP log; and the commands
 changed what the firmware did (bridges enabled after ``start``, off again after ``stop``).
 """
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -75,6 +77,12 @@ def test_design_to_logged_states_bit_for_bit(tmp_path: Path, tmp_path_factory) -
                       tmp_path / "host.txt")
         _wait_for(sock.exists, 30, "the daemon's control socket")
         time.sleep(0.5)
+        info = subprocess.run([*EXO, "host", "info", "--socket", str(sock), "--json"], cwd=ROOT,
+                              capture_output=True, text=True, timeout=30,
+                              stdin=subprocess.DEVNULL)
+        assert info.returncode == 0, info.stdout + info.stderr
+        # the host can tell which design runs: the firmware reports design.json's hash
+        assert json.loads(info.stdout)["design_hash"] == json.loads(design.read_text())["hash"]
         started = _send(sock, "start")
         assert started.returncode == 0, started.stdout + started.stderr
         time.sleep(1.5)

@@ -44,6 +44,12 @@ static uint8_t finish_frame(uint8_t *raw, uint8_t len) {
     uint8_t n = (uint8_t)(EXO_PROTO_HEADER_LEN + len);
     exo_put_u32(&raw[n], exo_crc32(raw, n));
     size_t m = exo_cobs_encode(raw, (size_t)n + EXO_PROTO_CRC_LEN, tx_enc);
+#if defined(EXO_CAN)
+    /* every frame goes out on both transports, with the same seq */
+    if (!exo_can_send(&exo_app.can, raw, (uint8_t)(n + EXO_PROTO_CRC_LEN))) {
+        exo_app.count.tx_dropped++;
+    }
+#endif
     if (hal_uart_write(tx_enc, (uint16_t)m) == 0) {
         exo_app.count.tx_dropped++;
         return 0;
@@ -264,6 +270,20 @@ static void handle_command(const uint8_t *f, uint8_t n) {
 static void process_rx(void) {
     uint8_t buf[16];
     uint16_t n;
+#if defined(EXO_CAN)
+    {
+        uint16_t id;
+        uint8_t d[8], dlc;
+        static uint8_t frame[EXO_CAN_RX_MAX];
+        hal_can_poll();
+        while (hal_can_read(&id, d, &dlc)) {
+            uint8_t m = exo_can_receive(&exo_app.can, id, d, dlc, frame);
+            if (m) {
+                handle_command(frame, m);
+            }
+        }
+    }
+#endif
     if (hal_uart_rx_overflow()) {
         exo_fault_raise(&exo_app.faults, EXO_FAULT_RX_OVERFLOW, 0xFFFFu, exo_app.tick);
     }
@@ -322,6 +342,9 @@ void exo_app_boot(uint8_t reset_cause) {
     exo_app.tick_us = hal_micros();
     exo_faults_clear_all(&exo_app.faults);
     exo_rotation_reset(&exo_app.rot, T);
+#if defined(EXO_CAN)
+    exo_can_reset(&exo_app.can);
+#endif
     exo_app.table_crc = tables_crc();
     if (exo_app.table_crc != EXO_TABLES_CRC) {
         enter_fault(EXO_FAULT_TABLE_CRC, 0xFFFFu);

@@ -5,6 +5,7 @@
 
 #include <stdint.h>
 
+#include "can_link.h"
 #include "control.h"
 #include "exo_protocol.h"
 #include "faults.h"
@@ -38,6 +39,9 @@ typedef struct {
     uint8_t decim_count;
     uint8_t reset_cause;
     uint8_t sensors_ok;     /* every sensor was inside the window at the last tick */
+#if defined(EXO_CAN)
+    exo_can_t can;
+#endif
 } exo_app_t;
 
 extern exo_app_t exo_app;

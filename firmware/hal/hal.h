@@ -28,7 +28,7 @@ uint32_t hal_micros(void);
  * by the hardware so that the sampling instants do not move with the main loop);
  * hal_adc_wait(i) returns sensor i's 10-bit count for this tick, waiting only if it is still
  * converting.  AVR: the sequence ends just before the tick (hal/avr/hal.c). */
-uint16_t hal_adc_wait(uint8_t sensor);
+uint16_t hal_adc_wait(uint8_t sensor); /* static inline in the AVR back end (hal_adc.h) */
 /* The step has read every sensor of this tick: the back end may replace the samples. */
 void hal_adc_release(void);
 
@@ -47,10 +47,20 @@ uint8_t hal_uart_rx_overflow(void);
 
 void hal_watchdog_kick(void);
 
+/* CAN (only with EXO_CAN): a queue of outgoing CAN 2.0A frames in front of the controller.
+ * hal_can_write must only be called after hal_can_tx_free said there is room. */
+uint8_t hal_can_tx_free(void);
+void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc);
+/* 1 if a received frame was taken (standard ids only). */
+uint8_t hal_can_read(uint16_t *id, uint8_t *data, uint8_t *dlc);
+/* Move frames between the controller and the queues; called in idle time. */
+void hal_can_poll(void);
+
 /* Flash tables: the generated exo_tables, read only through the accessors of the back end's
  * hal_flash.h (static inline: hal_flash_u8/i16/u16/u32/i32/f32), PROGMEM reads on AVR, a
  * RAM copy in SIL so that the harness can corrupt it. */
 const exo_tables_t *hal_tables(void);
 #include "hal_flash.h"
+#include "hal_adc.h"
 
 #endif /* HAL_H_ */

@@ -2,7 +2,8 @@
  * Design hash {{ design_hash }}.
  *
  * Units: position state {{ pos_lsb_txt }} m/LSB (ADC count / 2^{{ pos_shift }}), velocity state
- * {{ vel_lsb_txt }} m/s/LSB (range +-{{ v_range_txt }} m/s = 4 w_max X_half, w_max = {{ w_max_txt }} rad/s),
+ * {{ vel_lsb_txt }} m/s/LSB (range +-{{ v_range_txt }} m/s = 4 w_max X_half,
+ * w_max = {{ w_max_txt }} rad/s),
  * force {{ force_lsb_txt }} N/LSB (saturation +-{{ force_limit }} LSB = {{ max_force_txt }} N).
  * Number format: {{ number_format }}.
 {% for line in gain_notes %}
@@ -77,6 +78,12 @@
 #define EXO_ENABLE_BIT {{ enable[2] }}
 {% endif %}
 #define EXO_ADC_CHANNELS { {{ adc_channels | join(', ') }} }
+{% if can %}
+/* CAN through an MCP2515 on SPI (CS on pin 53 = PB0): its crystal and the bus bit rate. */
+#define EXO_CAN 1
+#define EXO_CAN_OSC_HZ 8000000ul
+#define EXO_CAN_BITRATE 500000ul
+{% endif %}
 /* Timers 3/4/5 used for PWM, as a bit set (bit n: timer n). */
 #define EXO_PWM_TIMER_SET 0x{{ '%02X' % pwm_timer_set }}u
 
@@ -98,7 +105,7 @@ typedef struct {
     int16_t K_shift[EXO_NP];
     uint16_t mask[EXO_NP];               /* bit i: ESA i driven in this period */
     uint16_t order[EXO_N_ORDER];         /* rotation schedule: period indices, cyclic */
-    uint16_t est[3];                     /* alpha-beta: Ts*v_lsb/x_lsb, alpha, beta*x_lsb/(Ts*v_lsb), 0.16 */
+    uint16_t est[3];   /* alpha-beta, 0.16: Ts*v_lsb/x_lsb, alpha, beta*x_lsb/(Ts*v_lsb) */
     int16_t duty_shift;
     int16_t adc_zero;
     uint16_t adc_min;

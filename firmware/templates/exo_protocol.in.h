@@ -34,4 +34,13 @@
 #define EXO_FAULT_{{ k | upper }} 0x{{ '%04X' % v }}u
 {% endfor %}
 
+/* CAN transport (protocol.toml [can]): can_id = base + frame type id; byte 0 of each CAN
+ * frame = counter << index_bits | segment index; segment 0 carries the frame length. */
+#define EXO_CAN_H2D_BASE 0x{{ '%03X' % spec.can.host_to_device_base }}u
+#define EXO_CAN_D2H_BASE 0x{{ '%03X' % spec.can.device_to_host_base }}u
+#define EXO_CAN_COUNTER_BITS {{ spec.can.counter_bits }}u
+#define EXO_CAN_INDEX_BITS {{ spec.can.index_bits }}u
+#define EXO_CAN_FIRST_DATA {{ spec.can.first_segment_data }}u
+#define EXO_CAN_NEXT_DATA {{ spec.can.next_segment_data }}u
+
 #endif /* EXO_PROTOCOL_H_ */

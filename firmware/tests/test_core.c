@@ -55,7 +55,8 @@ static void test_cobs(void) {
         for (int zeros = 0; zeros < 3; zeros++) {
             size_t n = lens[t];
             for (size_t i = 0; i < n; i++) {
-                in[i] = zeros == 2 ? 0 : (uint8_t)(zeros == 1 && rnd() % 4 == 0 ? 0 : 1 + rnd() % 255);
+                uint8_t nz = (uint8_t)(1 + rnd() % 255);
+                in[i] = zeros == 2 ? 0 : (uint8_t)(zeros == 1 && rnd() % 4 == 0 ? 0 : nz);
             }
             size_t m = exo_cobs_encode(in, n, enc);
             CHECK(m <= n + n / 254 + 2, "COBS overhead n=%zu m=%zu", n, m);

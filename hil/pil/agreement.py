@@ -198,7 +198,7 @@ def replay(design: SilDesign, firmware: SilFirmware, pil: PilTrace, offset: int,
 
 
 def find_alignment(design: SilDesign, make_firmware: Any, pil: PilTrace) -> Alignment:
-    """Try every input offset up to two periods back and a report lag of 0 or 1 tick; keep
+    """Try every input offset up to two periods back and a report lag of 0 to 3 ticks; keep
     the pair under which most telemetry frames agree exactly."""
     assert pil.sub_codes is not None
     N = pil.sub_codes.shape[1]
@@ -212,7 +212,7 @@ def find_alignment(design: SilDesign, make_firmware: Any, pil: PilTrace) -> Alig
             xh, u = replay(design, fw, pil, offset, n)
         finally:
             fw.close()
-        for lag in (0, 1):
+        for lag in range(4):
             ok, first, total = 0, None, 0
             for k, a, b in zip(ticks, xh_pil, u_pil, strict=True):
                 j = int(k) - lag

@@ -33,6 +33,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/inotify.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -130,7 +131,7 @@ typedef struct {
     int have_elf;
     uint32_t step_addr, heap_start;
     /* pty */
-    int master;
+    int master, inotify;
     char slave[128];
     int slave_open, reset_pending;
     ring_t tx, rx; /* tx: AVR -> host, rx: host -> AVR */
@@ -139,7 +140,11 @@ typedef struct {
     /* adc */
     uint16_t adc_code[N_ADC];
     uint16_t adc_latched;
-    uint8_t adc_latched_valid;
+    uint8_t adc_latched_valid, adc_latched_ch;
+    /* provenance: which lockstep exchange produced the code each channel last delivered */
+    uint32_t adc_latched_ex, adc_read_ex[N_ADC];
+    const char *provenance;
+    FILE *prov;
     uint64_t adc_conversions, adc_high_channel_conversions;
     /* time */
     struct timespec wall0;
@@ -223,6 +228,13 @@ static void pty_open(void)
     int s = open(H.slave, O_RDWR | O_NOCTTY);
     if (s >= 0)
         close(s);
+    /* Every open of the slave is an inotify IN_OPEN event, queued: a close and reopen
+     * between two polls (avrdude, then the next tool) still resets the board. */
+    H.inotify = inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
+    if (H.inotify >= 0 && inotify_add_watch(H.inotify, H.slave, IN_OPEN) < 0) {
+        close(H.inotify);
+        H.inotify = -1;
+    }
     if (H.pty_link) {
         unlink(H.pty_link);
         if (symlink(H.slave, H.pty_link))
@@ -239,8 +251,17 @@ static void pty_service(void)
     if (poll(&p, 1, 0) < 0)
         return;
     int open_now = !(p.revents & POLLHUP);
-    if (open_now && !H.slave_open && H.reset_on_open)
+    if (H.inotify >= 0) {
+        char ev[4096] __attribute__((aligned(__alignof__(struct inotify_event))));
+        ssize_t n;
+        while ((n = read(H.inotify, ev, sizeof ev)) > 0)
+            for (char *q = ev; q < ev + n; q += sizeof(struct inotify_event) +
+                                                 ((struct inotify_event *)q)->len)
+                if ((((struct inotify_event *)q)->mask & IN_OPEN) && H.reset_on_open)
+                    H.reset_pending = 1;
+    } else if (open_now && !H.slave_open && H.reset_on_open) {
         H.reset_pending = 1;
+    }
     if (!open_now && H.slave_open) {
         /* Bytes still queued for a host that left are lost, as they are on the board. */
         H.bytes_dropped += ring_len(&H.tx);
@@ -336,6 +357,8 @@ static void adc_start_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     uint8_t ch = adc_channel();
     H.adc_latched = ch < N_ADC ? H.adc_code[ch] : 0;
     H.adc_latched_valid = 1;
+    H.adc_latched_ch = ch;
+    H.adc_latched_ex = H.plant_steps ? (uint32_t)(H.plant_steps - 1) : 0;
     H.adc_conversions++;
     /* Where in the control period each channel is sampled, in substeps after the tick. */
     if (H.synced && H.tick_cycles && ch < N_ADC) {
@@ -350,6 +373,8 @@ static void adc_start_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 static uint8_t adc_read_hook(struct avr_t *avr, avr_io_addr_t addr, void *param)
 {
     (void)param;
+    if (H.adc_latched_ch < N_ADC)
+        H.adc_read_ex[H.adc_latched_ch] = H.adc_latched_ex;
     uint16_t v = H.adc_latched & 0x3FF;
     if (avr->data[R_ADMUX] & ADMUX_ADLAR)
         v = (uint16_t)(v << 6);
@@ -679,8 +704,9 @@ static void load_elf_symbols(const char *file)
             int type = GELF_ST_TYPE(sym.st_info);
             sym_t *t = NULL;
             /* libgcc's assembler routines (__mulsi3, __udivmodsi4, ...) are NOTYPE labels. */
+            /* Absolute NOTYPE symbols (__stack = RAMEND, sizes) are numbers, not code. */
             if ((type == STT_FUNC || type == STT_NOTYPE) && sym.st_value < DATA_OFFSET &&
-                strncmp(name, ".L", 2))
+                sym.st_shndx != SHN_ABS && strncmp(name, ".L", 2))
                 t = &H.funcs[H.n_funcs++];
             else if (type == STT_OBJECT || type == STT_NOTYPE)
                 t = &H.objs[H.n_objs++];
@@ -829,7 +855,8 @@ static void setup(void)
     }
     /* An image loaded from hex gives simavr no code end; without one it reports every jump
      * into erased flash as a crash, which on the board is a harmless walk to the boot loader. */
-    H.avr->codeend = H.avr->flashend;
+    if (H.hex || H.bootloader)
+        H.avr->codeend = H.avr->flashend;
     find_symbols();
 
     avr_irq_t *uirq = avr_io_getirq(H.avr, AVR_IOCTL_UART_GETIRQ('0'), 0);
@@ -1003,7 +1030,7 @@ static void usage(void)
             "               [--plant-fds IN,OUT] [--substep CYCLES] [--adc-const CODE]\n"
             "               [--step-symbol NAME] [--paint-byte B] [--report FILE]\n"
             "               [--uart-pipe] [--read-symbol NAME]... [--sync-vector N]\n"
-            "               [--tick-cycles N]\n");
+            "               [--tick-cycles N] [--provenance FILE]\n");
     exit(2);
 }
 
@@ -1019,7 +1046,7 @@ int main(int argc, char **argv)
         {"paint-byte", required_argument, 0, 'k'},  {"report", required_argument, 0, 'o'},
         {"uart-pipe", no_argument, 0, 'u'},         {"read-symbol", required_argument, 0, 'R'},
         {"sync-vector", required_argument, 0, 'V'}, {"tick-cycles", required_argument, 0, 'T'},
-        {0, 0, 0, 0}};
+        {"provenance", required_argument, 0, 'P'},  {0, 0, 0, 0}};
     H.plant_in = H.plant_out = -1;
     H.paint_byte = -1;
     H.substep = F_CPU_HZ / 2000; /* 0.5 ms */
@@ -1046,6 +1073,7 @@ int main(int argc, char **argv)
         case 'u': H.uart_pipe = 1; break;
         case 'V': H.sync_vector = (int)strtol(optarg, NULL, 0); break;
         case 'T': H.tick_cycles = strtoull(optarg, NULL, 0); break;
+        case 'P': H.provenance = optarg; break;
         case 'R':
             if (H.n_read_syms == sizeof H.read_syms / sizeof H.read_syms[0])
                 die("too many --read-symbol options");
@@ -1072,6 +1100,8 @@ int main(int argc, char **argv)
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGHUP, &sa, NULL);
     signal(SIGPIPE, SIG_IGN);
+    if (H.provenance && !(H.prov = fopen(H.provenance, "wb")))
+        die("cannot write the --provenance file");
     setup();
 
     const char *reason = "cycles";
@@ -1111,6 +1141,13 @@ int main(int argc, char **argv)
                         die("out of memory");
                 }
                 H.step_cycles[H.n_steps++] = (uint32_t)(H.avr->cycle - H.step_t0);
+                /* --provenance: per step, its start cycle and, per channel, the exchange whose
+                 * code the step could have read last (what the ADC ISR had fetched). */
+                if (H.prov) {
+                    uint64_t t0 = H.step_t0;
+                    fwrite(&t0, sizeof t0, 1, H.prov);
+                    fwrite(H.adc_read_ex, sizeof H.adc_read_ex, 1, H.prov);
+                }
                 /* The next tick came while this step still ran: it is served late or lost. */
                 if (H.step_tick && H.tick_cycles && H.avr->cycle > H.step_tick + H.tick_cycles)
                     H.steps_past_next_tick++;
@@ -1145,6 +1182,8 @@ int main(int argc, char **argv)
     else if (strcmp(reason, "signal"))
         plant_exchange(); /* the same, through the pipe; the plant's answer is moot */
     double wall_s = (double)(wall_ns() - t0) / 1e9;
+    if (H.prov)
+        fclose(H.prov);
     write_report(reason, wall_s);
     if (H.pty_link && !H.uart_pipe)
         unlink(H.pty_link);

@@ -39,8 +39,8 @@ volatile uint8_t hal_avr_ticks_pending;
 static volatile uint32_t micros_at_tick;
 
 static const uint8_t adc_channel[EXO_NMASS] = EXO_ADC_CHANNELS;
-static volatile uint16_t adc_value[EXO_NMASS];
-static volatile uint8_t adc_done;
+volatile uint16_t hal_avr_adc_value[EXO_NMASS];
+volatile uint8_t hal_avr_adc_done;
 
 static uint8_t tx_buf[TX_SIZE];
 static volatile uint8_t tx_head, tx_tail; /* uint8 indices wrap at 256 = TX_SIZE */
@@ -166,6 +166,9 @@ void hal_init(void) {
     OCR1B = EXO_TIMER1_OCR - ADC_LEAD;
     TCNT1 = 0;
     TIMSK1 = _BV(OCIE1A) | _BV(OCIE1B);
+#if defined(EXO_CAN)
+    hal_avr_can_init();
+#endif
     wdt_enable(WDTO_60MS);
     sei();
 }
@@ -185,14 +188,14 @@ ISR(TIMER1_COMPB_vect) {
     if (hal_avr_reading) {
         hal_avr_late = 1;
     }
-    adc_done = 0;
+    hal_avr_adc_done = 0;
     adc_select_and_start(adc_channel[0]);
 }
 
 ISR(ADC_vect) {
-    uint8_t i = adc_done;
-    adc_value[i] = ADC;
-    adc_done = ++i;
+    uint8_t i = hal_avr_adc_done;
+    hal_avr_adc_value[i] = ADC;
+    hal_avr_adc_done = ++i;
     if (i < EXO_NMASS) {
         adc_select_and_start(adc_channel[i]);
     }
@@ -204,13 +207,6 @@ uint32_t hal_micros(void) {
     return t;
 }
 
-uint16_t hal_adc_wait(uint8_t sensor) {
-    while (adc_done <= sensor) {
-    }
-    uint16_t v;
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { v = adc_value[sensor]; }
-    return v;
-}
 
 void hal_adc_release(void) { hal_avr_reading = 0; }
 

@@ -17,5 +17,6 @@ extern volatile uint8_t hal_avr_late;
  * scan completes).  PIL harnesses read this symbol, or scan the painted RAM themselves. */
 extern uint16_t hal_avr_stack_free;
 void hal_avr_stack_scan_step(void);
+void hal_avr_can_init(void);
 
 #endif /* HAL_AVR_H_ */

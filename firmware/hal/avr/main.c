@@ -29,6 +29,9 @@ int main(void) {
         uint8_t n;
         while ((n = hal_avr_ticks_pending) == 0) {
             hal_avr_stack_scan_step();
+#if defined(EXO_CAN)
+            hal_can_poll();
+#endif
         }
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
             n = hal_avr_ticks_pending;

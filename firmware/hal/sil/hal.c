@@ -70,4 +70,32 @@ uint8_t hal_uart_rx_overflow(void) {
 
 void hal_watchdog_kick(void) { hal_sil.wdt_kicks++; }
 
+uint8_t hal_can_tx_free(void) {
+    uint16_t f = (uint16_t)(HAL_SIL_CAN_TX - hal_sil.can_tx_len);
+    return f > 255u ? 255u : (uint8_t)f;
+}
+
+void hal_can_write(uint16_t id, const uint8_t *data, uint8_t dlc) {
+    if (hal_sil.can_tx_len < HAL_SIL_CAN_TX && dlc <= 8u) {
+        hal_sil_can_frame_t *f = &hal_sil.can_tx[hal_sil.can_tx_len++];
+        f->id = id;
+        f->dlc = dlc;
+        memcpy(f->data, data, dlc);
+    }
+}
+
+uint8_t hal_can_read(uint16_t *id, uint8_t *data, uint8_t *dlc) {
+    if (hal_sil.can_rx_tail == hal_sil.can_rx_head) {
+        return 0;
+    }
+    const hal_sil_can_frame_t *f = &hal_sil.can_rx[hal_sil.can_rx_tail];
+    *id = f->id;
+    *dlc = f->dlc;
+    memcpy(data, f->data, f->dlc);
+    hal_sil.can_rx_tail = (uint16_t)((hal_sil.can_rx_tail + 1u) % HAL_SIL_CAN_RX);
+    return 1;
+}
+
+void hal_can_poll(void) {}
+
 const exo_tables_t *hal_tables(void) { return &hal_sil.tables; }

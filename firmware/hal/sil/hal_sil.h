@@ -11,6 +11,15 @@
 /* TX: what the board would have sent; the harness drains it each tick. */
 #define HAL_SIL_TX_SIZE 4096u
 
+#define HAL_SIL_CAN_TX 512u /* frames; the harness drains them each tick */
+#define HAL_SIL_CAN_RX 32u
+
+typedef struct {
+    uint16_t id;
+    uint8_t dlc;
+    uint8_t data[8];
+} hal_sil_can_frame_t;
+
 typedef struct {
     exo_tables_t tables; /* RAM copy of the flash tables, corruptible by the harness */
     uint32_t micros;
@@ -25,6 +34,10 @@ typedef struct {
     uint8_t tx[HAL_SIL_TX_SIZE];
     uint16_t tx_len;
     uint32_t wdt_kicks;
+    hal_sil_can_frame_t can_tx[HAL_SIL_CAN_TX];
+    uint16_t can_tx_len;
+    hal_sil_can_frame_t can_rx[HAL_SIL_CAN_RX];
+    uint16_t can_rx_head, can_rx_tail;
 } hal_sil_t;
 
 extern hal_sil_t hal_sil;

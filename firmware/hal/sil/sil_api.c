@@ -15,8 +15,11 @@ static uint8_t n_corrupt;
 static uint8_t overrun_missed;
 static uint32_t micros_frac; /* remainder of 1e6 / rate, so the clock does not drift */
 
+static uint16_t can_read_pos;
+
 void sil_reset(uint8_t reset_cause) {
     hal_sil_clear();
+    can_read_pos = 0;
     memcpy(&hal_sil.tables, &exo_tables, sizeof exo_tables);
     uint8_t *t = (uint8_t *)&hal_sil.tables;
     for (uint8_t i = 0; i < n_corrupt; i++) {
@@ -128,3 +131,48 @@ void sil_get_counters(uint16_t counters[7]) {
 }
 
 void sil_inject_overrun(uint8_t missed) { overrun_missed = missed; }
+
+int sil_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc) {
+    if (can_read_pos >= hal_sil.can_tx_len) {
+        hal_sil.can_tx_len = 0;
+        can_read_pos = 0;
+        return 0;
+    }
+    const hal_sil_can_frame_t *f = &hal_sil.can_tx[can_read_pos++];
+    *id = f->id;
+    *dlc = f->dlc;
+    memcpy(data, f->data, f->dlc);
+    if (can_read_pos >= hal_sil.can_tx_len) {
+        hal_sil.can_tx_len = 0;
+        can_read_pos = 0;
+    }
+    return 1;
+}
+
+int sil_can_write(uint16_t id, const uint8_t *data, uint8_t dlc) {
+#if defined(EXO_CAN)
+    uint16_t next = (uint16_t)((hal_sil.can_rx_head + 1u) % HAL_SIL_CAN_RX);
+    if (next == hal_sil.can_rx_tail || dlc > 8u) {
+        return 0;
+    }
+    hal_sil_can_frame_t *f = &hal_sil.can_rx[hal_sil.can_rx_head];
+    f->id = id;
+    f->dlc = dlc;
+    memcpy(f->data, data, dlc);
+    hal_sil.can_rx_head = next;
+    return 1;
+#else
+    (void)id;
+    (void)data;
+    (void)dlc;
+    return 0;
+#endif
+}
+
+uint16_t sil_can_segment_drops(void) {
+#if defined(EXO_CAN)
+    return exo_app.can.segment_drops;
+#else
+    return 0;
+#endif
+}

@@ -54,7 +54,8 @@ SIL_EXPORT uint32_t sil_micros(void);
 SIL_EXPORT void sil_corrupt_table(uint16_t byte_index);
 /* x_hat[NX], u[NU] (NX, NU of the design: sil_dims), latched fault bits, period in use,
  * telemetry flags. Any pointer may be NULL. */
-SIL_EXPORT void sil_get_state(int16_t *x_hat, int16_t *u, uint16_t *fault, uint8_t *period, uint8_t *flags);
+SIL_EXPORT void sil_get_state(int16_t *x_hat, int16_t *u, uint16_t *fault, uint8_t *period,
+                              uint8_t *flags);
 
 /* Additions beyond the first interface. */
 /* nx, nu, number of periods, control rate in Hz. */
@@ -64,6 +65,14 @@ SIL_EXPORT void sil_dims(uint8_t *nx, uint8_t *nu, uint8_t *n_periods, uint16_t 
 SIL_EXPORT void sil_get_counters(uint16_t counters[7]);
 /* The next sil_tick behaves as if `missed` control ticks were lost (an overrun). */
 SIL_EXPORT void sil_inject_overrun(uint8_t missed);
+
+/* CAN (designs with firmware.can = true; otherwise nothing is ever sent, and frames
+ * written are ignored): CAN 2.0A frames the firmware queued since the last read, oldest
+ * first (1 if one was taken), and frames arriving on its bus (1 if queued; the RX queue
+ * holds 31).  Segment drops: broken or foreign command messages. */
+SIL_EXPORT int sil_can_read(uint16_t *id, uint8_t data[8], uint8_t *dlc);
+SIL_EXPORT int sil_can_write(uint16_t id, const uint8_t *data, uint8_t dlc);
+SIL_EXPORT uint16_t sil_can_segment_drops(void);
 
 #ifdef __cplusplus
 }
