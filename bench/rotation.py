@@ -27,7 +27,7 @@ TARGET_S = 60.0
 
 def small_config():
     txt = (builtin_config_text("rotation").replace("esas_per_fibre = 8", "esas_per_fibre = 4")
-           .replace("min_active = 2", "min_active = 1").replace("length_s = 15.0",
+           .replace("min_active = 2", "min_active = 1").replace("length_s = 40.0",
                                                                  "length_s = 60.0"))
     return parse_config(txt, "bench-small")
 

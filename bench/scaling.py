@@ -116,7 +116,11 @@ def bench(sizes: list[int], families: list[str], cap: float, methods: list[str])
         for method in methods:
             done_n: list[int] = []
             done_t: list[float] = []
+            stopped = False
             for n in sizes:
+                if stopped:
+                    print(f"{n:>3} {4 * n:>4} {method:<10} skipped: a smaller size was stopped")
+                    continue
                 if done_n:
                     p = fit_exponent(done_n, done_t) if len(done_n) > 1 else DEFAULT_EXPONENT
                     predicted = done_t[-1] * (n / done_n[-1]) ** (p if math.isfinite(p) else
@@ -128,6 +132,7 @@ def bench(sizes: list[int], families: list[str], cap: float, methods: list[str])
                 r = run_one(n, family, method, timeout=TIMEOUT_FACTOR * cap)
                 if "killed" in r:
                     print(f"{n:>3} {4 * n:>4} {method:<10} stopped: {r['killed']}")
+                    stopped = True
                     continue
                 done_n.append(n)
                 done_t.append(r["cpu"])
@@ -151,7 +156,7 @@ def profile(n_esa: int) -> None:
     import cvxpy as cp
 
     from designer.lmi import _scaled_problem
-    from designer.solvers import cvxpy_model
+    from designer.solvers import adapter, cvxpy_model
 
     model, rho, u_max = network(n_esa, "paper")
     g = np.ones(model.n_u, dtype=bool)
@@ -161,15 +166,15 @@ def profile(n_esa: int) -> None:
     t1 = time.perf_counter()
     problem.get_problem_data(cp.CVXOPT)
     t2 = time.perf_counter()
-    prof = cProfile.Profile()
+    prof = cProfile.Profile(time.process_time)
     prof.enable()
-    problem.solve(solver="CVXOPT", abstol=1e-7, reltol=1e-6, feastol=1e-7)
+    res = adapter("auto").solve(prob)  # builds and compiles again, then solves
     prof.disable()
-    t3 = time.perf_counter()
     print(f"N = {n_esa} ({model.n_x} states): build {t1 - t0:.3f} s, cvxpy compile "
-          f"{t2 - t1:.3f} s, solve {t3 - t2:.2f} s ({problem.status})")
+          f"{t2 - t1:.3f} s, adapter solve {res.wall_s:.2f} s wall ({res.solver}, "
+          f"{res.status}, {res.iterations} it); CPU profile of the adapter call:")
     s = io.StringIO()
-    pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(8)
+    pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(10)
     print(s.getvalue())
 
 

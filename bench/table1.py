@@ -12,8 +12,8 @@ explained in the output.
 Usage: ``python bench/table1.py [--pareto-time-limit S] [--baseline-sets N] [--skip-baseline]``.
 The baseline is slow (a generic interior point on the unscaled problem); its enumeration for C
 runs on ``--baseline-sets`` of the candidate selections and is extrapolated, and the output says
-so.  The front gets ``--pareto-time-limit`` seconds (default 240); rows not proven by then are
-printed with their bounds.
+so.  The front gets ``--pareto-time-limit`` seconds (default 180); rows not proven by then are
+printed with their bounds.  Expect several minutes in all (methods A and B solve many SDPs).
 """
 
 from __future__ import annotations
@@ -223,11 +223,13 @@ def _row(name: str, alpha: float, mu: float, count: int, dt: float, esas: list[i
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--pareto-time-limit", type=float, default=240.0)
-    ap.add_argument("--baseline-sets", type=int, default=2,
+    ap.add_argument("--pareto-time-limit", type=float, default=180.0)
+    ap.add_argument("--baseline-sets", type=int, default=1,
                     help="selections the generic enumeration for C actually solves")
     ap.add_argument("--skip-baseline", action="store_true")
     ap.add_argument("--skip-bigm", action="store_true")
+    ap.add_argument("--bigm-rows", action="store_true",
+                    help="also the Big-M bound on the best mu with k = 1, 2 ESAs (slow)")
     args = ap.parse_args(argv)
 
     from designer.alpha import method_a
@@ -318,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  fewest-ESAs form (mu0 = 1, mu1 = 0.4): min sum Gamma = "
               f"{r.get('count_bound', float('nan')):.4g} (status {r['status']}, "
               f"{r['wall_s']:.1f} s), Gamma = {r.get('gamma')}")
-        for k in (1, 2):
+        for k in (1, 2) if args.bigm_rows else ():
             r = bigm_relaxation(model, 0.1, k=k, mu1=None)
             print(f"  row k = {k} form (sum Gamma = {k}, min mu0): mu bound "
                   f"{r.get('mu_bound', float('nan')):.4g} (status {r['status']}, "

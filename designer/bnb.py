@@ -243,6 +243,7 @@ class SelectionSearch:
         self._tab_I: list[int] = []
         self._tab_W: list[int] = []
         self._tab_lo: list[float] = []
+        self._tab_mu: list[float] = []
         self._tab_z: list[NDArray[np.float64]] = []
         self._arr: tuple[Any, ...] | None = None
 
@@ -295,6 +296,7 @@ class SelectionSearch:
             self._tab_I.append(I)
             self._tab_W.append(W)
             self._tab_lo.append(ev.lower)
+            self._tab_mu.append(ev.mu if ev.certified else math.inf)
             self._tab_z.append(z)
         self._arr = None
 
@@ -307,6 +309,15 @@ class SelectionSearch:
                 np.array(self._tab_z, dtype=float).reshape(-1, self.n),
             )
         return self._arr
+
+    def value_upper(self, I: int, W: int) -> float:
+        """Upper bound on g(I, W) from the memo: certified values of (I', W') with I' <= I,
+        W' >= W (fewer inputs and more disturbance can only be worse); inf if none."""
+        best = math.inf
+        for i, w, mu in zip(self._tab_I, self._tab_W, self._tab_mu, strict=True):
+            if mu < best and (i & ~I) == 0 and (W & ~w) == 0:
+                best = mu
+        return best
 
     def node_lower(self, L: int, U: int, k: int | None) -> tuple[float, int]:
         """Cheap lower bound (no SDP) for completions L <= S <= U with |S| = k (any if None).
@@ -429,7 +440,11 @@ class SelectionSearch:
                     continue
                 wmin = L if self.disturbance == "actuator" else self.full
                 leaves = math.comb(nU - nL, k - nL)
-                if not bounded and wmin and leaves >= self.interior_min_leaves:
+                # the node's own SDP only when it can prune: not before a threshold exists,
+                # nor when the memo already shows g(U, W_min) < threshold (e.g. a leaf S <= U
+                # with W(S) >= W_min)
+                if (not bounded and wmin and leaves >= self.interior_min_leaves
+                        and math.isfinite(thr) and self.value_upper(U, wmin) >= thr):
                     self.evaluate(U, wmin, True)
                     cheap, _ = self.node_lower(L, U, k)
                     push(max(lb, cheap), L, U, True)

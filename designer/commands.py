@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from designer.config import BUILTIN_CONFIGS, Config, builtin_config_text, load_config
 from designer.exceptions import ConfigError, VerificationFailed
 
@@ -80,8 +82,9 @@ def apply_overrides(cfg: Config, args: argparse.Namespace) -> tuple[Config, dict
         return cfg, changed
     try:
         return Config.model_validate(raw), changed
-    except Exception as exc:  # pydantic's ValidationError: report it as the user's error
-        raise ConfigError(f"command-line overrides {changed}: {exc}") from None
+    except ValidationError as exc:
+        what = "; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())
+        raise ConfigError(f"command-line overrides {changed}: {what}") from None
 
 
 def _time_limit(value: float | None) -> float | None:
@@ -199,7 +202,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--damaged", metavar="LIST", help="ESAs unavailable, e.g. 3,6 (1-based)")
     p.add_argument("--alpha", type=float, help="design at this fixed decay rate")
-    p.add_argument("--time-limit", type=float, metavar="S", help="seconds for method C")
+    p.add_argument("--time-limit", type=float, metavar="S",
+                   help="seconds for the branch-and-bound searches (method C, a rotation)")
     p.set_defaults(func=_cmd_design)
 
     q = subparsers.add_parser(

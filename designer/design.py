@@ -212,31 +212,64 @@ def run_design(
             )
         parts = _rotation(model, cfg, progress, time_limit)
     periods, order, dwell, records, curve, details = parts
+    run = DesignRun(
+        cfg=cfg, config_text=config_text, model=model, method=method, periods=periods,
+        order=order, dwell_s=dwell, verification=[], estimator=est,
+        records=[dataclasses.asdict(r) for r in records], curve=curve, details=details,
+        overrides=dict(overrides or {}),
+    )
+    k_fw, fw_note = _firmware_gains(run)
     if progress is not None:
         progress(f"verifying {len(periods)} period(s): certificate, continuous simulation, "
-                 f"sampled loop at {cfg.firmware.control_rate_hz} Hz")
-    vers = [
+                 f"sampled loop at {cfg.firmware.control_rate_hz} Hz with {fw_note}")
+    run.verification = [
         verify_period(
             model, cfg, np.asarray(_gamma(p.synthesis)), p.synthesis.P, p.synthesis.K,
             p.synthesis.alpha, mu0_claim=p.synthesis.mu0, mu1_claim=p.synthesis.mu1,
+            K_firmware=None if k_fw is None else k_fw[j],
         )
-        for p in periods
+        for j, p in enumerate(periods)
     ]
-    require_passed(vers)
-    run = DesignRun(
-        cfg=cfg, config_text=config_text, model=model, method=method, periods=periods,
-        order=order, dwell_s=dwell, verification=vers, estimator=est,
-        records=[dataclasses.asdict(r) for r in records], curve=curve, details=details,
-        overrides=dict(overrides or {}), wall_s=time.perf_counter() - t0,
-    )
+    require_passed(run.verification)
+    run.details = {**run.details, "firmware_gains": fw_note}
+    run.wall_s = time.perf_counter() - t0
     run.doc = _document(run)
     return run
 
 
-def _document(run: DesignRun) -> dict[str, Any]:
+# F_CPU of the Arduino Mega 2560; only the PWM tables depend on it, not the gains
+_F_CPU_HZ = 16_000_000
+
+
+def _firmware_gains(run: DesignRun) -> tuple[list[Any] | None, str]:
+    """The gains the firmware will store, so the sampled loop is verified with them.
+
+    With ``number_format = "fixed"`` the firmware's own quantiser (firmware/quantise.py)
+    is run on the design as it will be written, and its int16 tables are read back in SI
+    units; with ``float`` the firmware stores the designer's gains.  Returns the gains
+    (None: the designer's own) and a note for the record.
+    """
+    if run.cfg.firmware.number_format != "fixed":
+        return None, "float gains (the designer's K)"
+    from firmware.design_io import parse_design
+    from firmware.quantise import quantise
+
+    doc = _document(run, verified=False)
+    fd = parse_design(doc, "design.json (being written)", check_hash=False)
+    pwm_top = round(_F_CPU_HZ / run.cfg.firmware.pwm_frequency_hz) - 1
+    fmt = quantise(fd, pwm_top)
+    gains = [fmt.K_from_int(j) for j in range(len(run.periods))]
+    err = max(fmt.K_rel_error)
+    return gains, f"the firmware's int16 gains (max relative error {err:.2e})"
+
+
+def _document(run: DesignRun, verified: bool = True) -> dict[str, Any]:
+    """design.json for ``run``; ``verified=False`` gives the document before verification
+    (an empty ``verification``), which the firmware's quantiser reads."""
     records = []
-    for p, ver in zip(run.periods, run.verification, strict=True):
-        syn, cert = p.synthesis, ver.certificate
+    for j, p in enumerate(run.periods):
+        syn = p.synthesis
+        cert = run.verification[j].certificate if verified else syn
         records.append(PeriodRecord(
             gamma=_gamma(syn),
             K=np.asarray(syn.K),
@@ -248,12 +281,20 @@ def _document(run: DesignRun) -> dict[str, Any]:
             bounds={"lower": p.lower, "upper": p.upper, "gap": p.gap},
             lmi_max_eig=dict(cert.lmi_max_eig),
         ))
+    if not verified:
+        return build_design_document(
+            cfg=run.cfg, config_text=run.config_text, model=run.model, method=run.method,
+            periods=records, order=run.order, dwell_s=run.dwell_s, estimator=run.estimator,
+            verification={}, solver_records=run.records, curve=run.curve, details={},
+            overrides=run.overrides,
+        )
     # top level: period 0's checks (the documented keys) and the verdict over every period
     vj = run.verification[0].to_json()
     vj["u_bound"] = run.verification[0].certificate.u_bound
     vj["periods"] = [
         {**v.to_json(), "u_bound": v.certificate.u_bound} for v in run.verification
     ]
+    vj["sampled"]["gains"] = run.details.get("firmware_gains")
     vj["passed"] = all(v.passed for v in run.verification)
     vj["reasons"] = [r for v in run.verification for r in v.reasons]
     if "switching" in run.details:

@@ -137,6 +137,10 @@ def plot_curve(path: Path, curve: Sequence[Sequence[float]], method: str) -> Non
         ax.set_xlabel("alpha")
         ax.set_ylabel("certified mu")
         ax.set_title("mu(alpha)")
+        # the searched alphas are log-spaced and mu spans decades: show both on log axes
+        if all(x > 0 for x in xs) and all(0 < y < math.inf for y in ys):
+            ax.set_xscale("log")
+            ax.set_yscale("log")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -288,6 +292,7 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
         _table(
             ["quantity", "value"],
             [
+                ["gains the loop runs", smp.get("gains")],
                 ["spectral radius of the augmented loop", f"{smp['spectral_radius']:.8f}"],
                 ["mu_sampled = max ||p_k|| / rho", smp["mu_sampled"]],
                 ["continuous simulation max ||p|| / rho", smp["mu_continuous_sim"]],

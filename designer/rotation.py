@@ -571,15 +571,17 @@ def design_rotation(
         if isinstance(verified, str):
             failures.append(verified)
             verified = None
-            cuts.append(picks)
-            if len(cuts) >= MAX_REJECTED_SCHEDULES:
+            # with equal dwell times the check sees the cycle, not where it starts: every
+            # rotation of a failing schedule fails too
+            cuts.extend(picks[r:] + picks[:r] for r in range(T))
+            if len(failures) >= MAX_REJECTED_SCHEDULES:
                 break
             best = schedule_milp(cands, cfg, n, cuts=cuts)
             if best is None:
                 break
     if verified is None:
         raise InfeasibleDesign(
-            f"{len(cuts)} best schedule(s) fail their switching check and none is written; "
+            f"{len(failures)} best schedule(s) fail their switching check and none is written; "
             f"the best one: {failures[0]}; lengthen periods.length_s, raise "
             "periods.switching_margin, or lower design.alpha"
         )

@@ -239,6 +239,11 @@ def sca_relaxation(
                      Y0 if P_last is not None else None)
 
 
+def _finite(x: float) -> float | None:
+    """JSON-safe: design.json is strict JSON, which has no inf; None stands for 'none'."""
+    return float(x) if np.isfinite(x) else None
+
+
 def _scalar_cost(s: Synthesis, weight: float) -> float:
     return s.mu**2 + weight * int(s.inputs.sum()) if s.certified else float("inf")
 
@@ -293,7 +298,8 @@ def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
         sel = np.zeros(model.n_u, dtype=bool)
         sel[order[:k]] = True
         s = certified_at(sel)
-        slices.append({"gamma": sel.astype(int).tolist(), "mu2": s.mu2, "certified": s.certified})
+        slices.append({"gamma": sel.astype(int).tolist(), "mu2": _finite(s.mu2),
+                       "certified": s.certified})
         if progress is not None:
             progress(f"slice {k}: ESAs {[i + 1 for i in order[:k]]} -> mu^2 = {s.mu2:.6g}")
         if s.certified and (target is None or s.mu2 <= target):
@@ -312,12 +318,12 @@ def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
     half = (gamma >= 0.5) & allowed
     if half.any():
         s_half = certified_at(half)
-        half_report = {"gamma": half.astype(int).tolist(), "mu2": s_half.mu2,
+        half_report = {"gamma": half.astype(int).tolist(), "mu2": _finite(s_half.mu2),
                        "certified": s_half.certified,
                        "meets_target": bool(s_half.certified and (target is None
                                                                  or s_half.mu2 <= target))}
     else:
-        half_report = {"gamma": half.astype(int).tolist(), "mu2": float("inf"),
+        half_report = {"gamma": half.astype(int).tolist(), "mu2": None,
                        "certified": False, "meets_target": False}
     spread = float(gamma[allowed].max() - gamma[allowed].min()) if allowed.any() else 0.0
     # relative to the largest value: the relaxation shrinks every g_i together towards the
@@ -330,8 +336,8 @@ def method_b(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
         "actuator_weight": d.actuator_weight,
         "relaxed_gamma": gamma.tolist(),
         "ranking": [i + 1 for i in order],
-        "L_u_star": sca.objective,
-        "L_star_estimate": sca.objective,
+        "L_u_star": _finite(sca.objective),
+        "L_star_estimate": _finite(sca.objective),
         "lower_is_certified": False,
         "U_star": U_star,
         "sca_history": sca.history,

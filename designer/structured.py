@@ -239,6 +239,7 @@ def solve_mu_structured(
     out: tuple[Array, Array, Array] | None = None
     nu = float("nan")
     status = "error"
+    tolerance = float("nan")
     joint = False
     for joint in (False, True):
         solved = _solve_blocks(red.subsystems, alpha, u2, p_min_eig, joint=joint)
@@ -246,7 +247,7 @@ def solve_mu_structured(
             continue
         sols, nu, res = solved
         iters += max(res.iterations, 0)
-        status = res.status
+        status, tolerance = res.status, res.tolerance
         Pz, Yz = _assemble(red, sols, model.n_x, int(g.sum()))
         if not joint and np.linalg.eigvalsh(Pz)[0] < p_min_eig:
             continue  # the relaxation left P too close to singular: impose P >= eps I
@@ -260,7 +261,7 @@ def solve_mu_structured(
         if cert.input_ratio <= 1.0:
             break
     stage = label + ("+input" if joint else "")
-    record = SolveRecord(stage, "CVXOPT-direct", status, iters, 1e-7,
+    record = SolveRecord(stage, "CVXOPT-direct", status, iters, tolerance,
                          time.perf_counter() - t0)
     if out is None or cert is None:
         return _unsolved(model, g, w, alpha, record, f"solver status {status}")

@@ -77,10 +77,11 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, kkt: str = "sparse") -> 
             sol = solvers.conelp(cvxopt.matrix(data.c), Gc, cvxopt.matrix(h), dims,
                                  kktsolver=kktsolver, options=opts)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-        return BackendResult(None, f"error: {exc}", -1, tol, time.perf_counter() - t0, "CVXOPT")
+        return BackendResult(None, f"error: {exc}", -1, feastol, time.perf_counter() - t0,
+                             "CVXOPT-direct")
     wall = time.perf_counter() - t0
     status = {"optimal": "optimal", "unknown": "unknown", "primal infeasible": "infeasible",
               "dual infeasible": "unbounded"}.get(sol["status"], "unknown")
     x = None if sol["x"] is None else np.array(sol["x"]).ravel()
-    return BackendResult(x, status, int(sol["iterations"]), tol, wall, "CVXOPT-direct")
+    return BackendResult(x, status, int(sol["iterations"]), feastol, wall, "CVXOPT-direct")
 

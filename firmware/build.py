@@ -170,10 +170,14 @@ def stack_estimate(elf: Path, obj_dir: Path) -> tuple[int, tuple[str, ...]]:
         return memo[f]
 
     main_d, main_chain = depth("main", frozenset())
-    isr = [(depth(f, frozenset()), f) for f in calls if f.startswith("__vector_")]
-    isr_d, isr_chain = max(((d[0], d[1]) for d, _ in isr), default=(0, ()))
-    # main is called from the start-up code; an interrupt pushes its return address
-    total = main_d + RET_ADDR + isr_d + RET_ADDR + STACK_MARGIN
+    isrs = sorted((depth(f, frozenset()) for f in calls if f.startswith("__vector_")),
+                  reverse=True)
+    # the ADC interrupt runs with interrupts enabled (ISR_NOBLOCK, the estimator), so one
+    # other interrupt can nest in it: count the two deepest handlers on top of main
+    (isr_d, isr_chain), (isr2_d, isr2_chain) = (isrs + [(0, ()), (0, ())])[:2]
+    # main is called from the start-up code; each interrupt pushes its return address
+    total = main_d + RET_ADDR + isr_d + RET_ADDR + isr2_d + RET_ADDR + STACK_MARGIN
+    isr_chain = (*isr_chain, "+ISR", *isr2_chain)
     return total, (*main_chain, "+ISR", *isr_chain)
 
 

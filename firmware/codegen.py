@@ -156,6 +156,7 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
             for j, q in enumerate(fmt.K_shift)
         ]
     masks = [sum(1 << i for i, g in enumerate(gam) if g) for gam in d.gamma]
+    max_active = max(sum(gam) for gam in d.gamma)
     ctx: dict[str, Any] = {
         **t,
         "source": Path(src).name, "design_hash": d.hash_hex,
@@ -180,7 +181,7 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "compensate": int(d.compensate_offset), "duty_gain": fmt.duty_gain,
         "duty_offset": fmt.duty_offset, "duty_shift": fmt.duty_shift,
         "K_values": K_values, "K_rows": K_rows, "K_shift": K_shift, "masks": masks,
-        "order": list(d.order),
+        "order": list(d.order), "max_active": max_active,
         "est": [fmt.est_tsv, fmt.est_a, fmt.est_b],
         "adc_zero": fmt.adc_zero, "adc_min": int(d.adc["valid_min_count"]),
         "adc_max": int(d.adc["valid_max_count"]), "pos_limit": fmt.pos_limit,

@@ -333,13 +333,13 @@ def test_symmetry_group_exact_on_symmetric_weights():
         g = network_symmetry_group(m0)
         assert g.order == order and not g.rejected
         # u_max large enough for the input bound to stay inactive (one SDP per selection)
-        ev = sdp_evaluator(m0, ALPHA, rho=RHO, u_max=1e5)
+        ev = sdp_evaluator(m0, ALPHA, rho=RHO, u_max=1e5, duals=False)
         S = 0b0011 if fibres == 1 else 0b0110
-        if not is_stabilisable(m0.A, m0.Bu[:, mask_to_gamma(S, 4)]):
-            S = 0b0111
+        assert is_stabilisable(m0.A, m0.Bu[:, mask_to_gamma(S, 4)])
         base = ev(S, S).mu
-        for p in g.elements[1:]:
-            T = g.image(p, S)
+        images = g.orbit(S) - {S}
+        assert len(images) == (1 if fibres == 1 else 3)
+        for T in images:
             assert ev(T, T).mu == pytest.approx(base, rel=1e-5)
         gp = network_symmetry_group(m)
         assert gp.order == 1 and gp.rejected

@@ -109,6 +109,8 @@ def test_design_method_a_on_the_default(tmp_path: Path) -> None:
     assert 0.2 < p0["mu"] < 0.45
     assert doc["config_text"] == default_config_text()
     assert doc["overrides"] == {"design.method": "A", "design.alpha": 0.1}
+    # number_format = "fixed": the sampled loop was verified with the firmware's int16 gains
+    assert doc["verification"]["sampled"]["gains"].startswith("the firmware's int16 gains")
 
 
 def test_design_default_method_c(tmp_path: Path) -> None:

@@ -68,6 +68,11 @@ def test_certificate_rejects_alpha_beyond_the_decay_rate():
     # Acl = diag(-1, -2): no P certifies a decay rate alpha > 2 (M has (alpha - 2) p1 > 0)
     cert = certify(model, [1], [1], 2.5, np.eye(2), np.zeros((1, 2)), rho=1.0, u_max=1.0)
     assert not cert.certified and cert.mu == np.inf
+    assert "not < 0" in cert.reason
+    indefinite = certify(model, [1], [1], 0.1, np.diag([1.0, -1.0]), np.zeros((1, 2)), rho=1.0,
+                         u_max=1.0)
+    assert not indefinite.certified and indefinite.reason == "P is not > 0"
+    assert indefinite.lmi_max_eig["p_min"] == pytest.approx(-1.0)
     with pytest.raises(DesignDimension, match="P must be 2 x 2"):
         certify(model, [1], [1], 0.1, np.eye(3), np.zeros((1, 2)), rho=1.0, u_max=1.0)
 
@@ -130,15 +135,15 @@ def test_solve_mu_agrees_with_generic_formulation(solver):
     assert syn.mu_solver == pytest.approx(syn.mu, rel=1e-4)
 
 
-def test_scs_point_is_certified_even_if_loose():
+def test_scs_point_is_certified_and_no_better_than_the_optimum():
     model = small_model(2)
     exact = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX)
     syn = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX, solver="SCS")
-    # whatever SCS reports, the certified mu of its point can only be worse than the optimum
-    if syn.certified:
-        assert syn.mu >= exact.mu * (1 - 1e-6)
-        assert syn.mu == pytest.approx(exact.mu, rel=5e-2)
-    assert syn.record.solver == "SCS"
+    # measured: SCS certifies here (975 iterations); a first-order point certified from
+    # (P, K) can only be worse than the interior-point optimum, never better
+    assert syn.record.solver == "SCS" and syn.certified, syn.reason
+    assert syn.mu >= exact.mu * (1 - 1e-7)
+    assert syn.mu == pytest.approx(exact.mu, rel=1e-3)
 
 
 def test_unstabilisable_selection_is_infinite_without_an_sdp():
@@ -259,3 +264,25 @@ def test_per_actuator_input_bound():
     ref = synthesize(model, [1, 1], 0.15, rho=RHO, u_max=u_tight, per_actuator=True,
                      solver="CLARABEL", input_lmi="always")
     assert ref.mu == pytest.approx(tight.mu, rel=1e-3)
+
+
+def test_auto_falls_back_when_the_first_solver_fails(monkeypatch):
+    import types
+
+    import designer.solvers as solvers
+    from designer.solvers.base import SolverResult
+
+    broken = types.SimpleNamespace(
+        name=lambda: "BROKEN", is_installed=lambda: True, STATUS_MAP={},
+        solve=lambda prob: SolverResult(None, None, float("nan"), "error", 3, 1e-8, 0.0,
+                                        "BROKEN"),
+    )
+    monkeypatch.setitem(solvers.ADAPTERS, solvers.AUTO, broken)
+    model = small_model(2)
+    syn = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX)
+    assert syn.certified and syn.record.solver == "CLARABEL"
+    assert syn.record.stage.endswith("+fallback") and syn.record.iterations > 3
+    # an explicitly named solver is taken at its word: no fallback
+    monkeypatch.setitem(solvers.ADAPTERS, "CVXOPT", broken)
+    named = synthesize(model, [1, 1], 0.1, rho=RHO, u_max=U_MAX, solver="CVXOPT")
+    assert not named.certified and named.mu == np.inf and named.record.status == "error"

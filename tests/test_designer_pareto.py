@@ -124,3 +124,13 @@ def test_plot_writes_png(tmp_path, monkeypatch):
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
     assert is_stabilisable(m.A, m.Bu)
+
+
+def test_bad_damaged_lists_are_user_errors():
+    from designer.exceptions import ExoUserError, InfeasibleDesign
+
+    m = _model(1, 4)
+    with pytest.raises(ExoUserError, match=r"ESA 9.*1\.\.4"):
+        pareto_front(m, ALPHA, rho=RHO, u_max=UMAX, damaged=(9,))
+    with pytest.raises(InfeasibleDesign, match="every ESA"):
+        pareto_front(m, ALPHA, rho=RHO, u_max=UMAX, damaged=(1, 2, 3, 4))

@@ -3,6 +3,8 @@ a certified binary selection that never uses a damaged ESA."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -78,6 +80,8 @@ def test_method_b_returns_a_certified_binary_selection():
     assert half["gamma"] == [int(v >= 0.5) for v in r.details["relaxed_gamma"]]
     # eigenvalue check of the returned gain: u = -K x stabilises
     assert np.linalg.eigvals(model.A - model.Bu @ s.K).real.max() < 0
+    # details go into design.json, which is strict JSON
+    json.dumps(r.details, allow_nan=False)
 
 
 def test_method_b_never_selects_a_damaged_esa():

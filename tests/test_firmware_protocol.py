@@ -343,3 +343,22 @@ def test_commands_over_can(can_sil: Sil) -> None:
     _can_send(s, segs)
     s.L.sil_tick()
     assert not s.state()[4] & 0x01  # the whole stop arrived
+
+
+def test_sequence_numbers_stay_in_order_through_a_fault(built) -> None:
+    _, sil, _ = built
+    dec = Decoder({"NX": 32, "NU": 8})
+    sil.L.sil_reset(1)
+    sil.adc([512] * 16)
+    wire = b""
+    for k in range(12):
+        if k == 4:  # the fault latches on a telemetry tick (tick 5)
+            sil.adc([512] * 15 + [1023])
+        sil.L.sil_tick()
+        wire += sil.read()
+    frames = dec.frames(wire)
+    assert [f["seq"] for f in frames] == list(range(len(frames)))
+    names = [f["name"] for f in frames]
+    assert "fault_event" in names
+    ev = frames[names.index("fault_event")]
+    assert (ev["fault"], ev["detail"], ev["tick"]) == (1, 15, 5)

@@ -43,7 +43,7 @@ def pil_and_sil(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         sil, _ = simulate(d, fw, Scenario(duration_s=DURATION_S))
     finally:
         fw.close()
-    return {"res": res, "sil": sil, "design": d}
+    return {"res": res, "sil": sil, "design": d, "sil_lib": sb.library}
 
 
 def test_the_pil_run_completes_the_scenario_and_the_firmware_talks(pil_and_sil) -> None:
@@ -144,3 +144,17 @@ def test_the_host_tools_talk_to_the_pil_firmware_over_its_pseudo_terminal(
     assert rc == 0
     assert json.loads(out)["design_hash"] == json.loads(design_path.read_text())["hash"]
     assert done["res"].harness["uart"]["from_host"] > 0
+
+
+def test_the_avr_build_computes_bit_for_bit_what_the_sil_build_computes(pil_and_sil) -> None:
+    """Same portable core, two compilers, two int widths: fed the ADC codes each AVR step
+    actually read (the harness records which lockstep exchange every conversion came from),
+    the SIL library must reproduce every telemetry frame's x_hat and u exactly."""
+    from hil.pil.agreement import find_alignment
+
+    res, d, lib = pil_and_sil["res"], pil_and_sil["design"], pil_and_sil["sil_lib"]
+    assert res.trace.provenance is not None
+    al = find_alignment(d, lambda: SilFirmware(lib, d.n_x, d.n_u), res.trace)
+    assert al.offset is None  # the per-step provenance explained it, not a fixed offset
+    assert al.frames >= 0.9 * res.trace.t.shape[0] / d.telemetry_decimation
+    assert al.matched == al.frames, f"first mismatch at tick {al.first_mismatch_tick}: {al}"

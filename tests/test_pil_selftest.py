@@ -131,3 +131,13 @@ def test_timer_duty_decoding_follows_the_datasheet() -> None:
     # OCR at TOP in fast PWM: the pin never falls.
     full = TimerRegs(tccra=0b1000_0010, tccrb=0b0001_1001, ocr=(799, 0, 0), icr=799)
     assert full.duty("A") == 1.0
+
+
+def test_exo_pil_names_a_missing_design_and_exits_2(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    from designer.cli import main
+
+    assert main(["pil", str(tmp_path / "nope.json"), "--duration", "0.1"]) == 2
+    assert "nope.json: no such design file" in capsys.readouterr().err
+    assert main(["pil", "--duration", "-1"]) == 2
+    assert "--duration must be positive" in capsys.readouterr().err

@@ -23,7 +23,7 @@ TH = ThermalConfig(coil_resistance_ohm=5.4, thermal_resistance_K_per_W=20.0,
 def _small_cfg(**replace: str):
     txt = (builtin_config_text("rotation").replace("esas_per_fibre = 8", "esas_per_fibre = 4")
            .replace("count = 4", "count = 3").replace("max_active = 3", "max_active = 2")
-           .replace("min_rest = 2", "min_rest = 1").replace("length_s = 15.0", "length_s = 60.0"))
+           .replace("min_rest = 2", "min_rest = 1").replace("length_s = 40.0", "length_s = 60.0"))
     for old, new in replace.items():
         assert old in txt, old
         txt = txt.replace(old, new)

@@ -29,6 +29,33 @@ static uint8_t rx_overlong; /* the frame being received did not fit: drop it at 
 static uint8_t tel_raw[EXO_PROTO_HEADER_LEN + EXO_TELEMETRY_LEN + EXO_PROTO_CRC_LEN];
 static uint8_t tel_pending;
 
+/* Replies to commands, framed in the idle time after the tick (exo_app_background) so that a
+ * command costs the control step only its decoding. */
+#define REPLY_QUEUE 4u
+typedef struct {
+    uint8_t type;   /* EXO_FRAME_ACK, EXO_FRAME_PONG or EXO_FRAME_INFO */
+    uint8_t a;      /* ack: command type; */
+    uint8_t result; /* ack: result */
+    uint16_t seq;   /* ack: command seq */
+    uint32_t token; /* pong */
+} reply_t;
+static reply_t replies[REPLY_QUEUE];
+static uint8_t n_replies;
+static void send_replies(void);
+
+static void queue_reply(uint8_t type, uint8_t a, uint16_t seq, uint8_t result, uint32_t token) {
+    if (n_replies >= REPLY_QUEUE) {
+        exo_app.count.tx_dropped++;
+        return;
+    }
+    reply_t *r = &replies[n_replies++];
+    r->type = type;
+    r->a = a;
+    r->seq = seq;
+    r->result = result;
+    r->token = token;
+}
+
 static uint8_t *payload(void) { return &tx_raw[EXO_PROTO_HEADER_LEN]; }
 
 static void put_header(uint8_t *raw, uint8_t type) {
@@ -150,11 +177,13 @@ static void snapshot_telemetry(void) {
 }
 
 void exo_app_background(void) {
-    send_fault_events();
+    /* the snapshot took its seq during the tick: send it before anything numbered later */
     if (tel_pending) {
         tel_pending = 0;
         (void)finish_frame(tel_raw, EXO_TELEMETRY_LEN);
     }
+    send_replies();
+    send_fault_events();
 }
 
 static void enter_fault(uint16_t bit, uint16_t detail) {
@@ -201,7 +230,7 @@ static void handle_command(const uint8_t *f, uint8_t n) {
     uint8_t want = expected_len(type, &known);
     if (!known) {
         exo_app.count.bad_type++;
-        send_ack(type, seq, EXO_RESULT_UNKNOWN_COMMAND);
+        queue_reply(EXO_FRAME_ACK, type, seq, EXO_RESULT_UNKNOWN_COMMAND, 0);
         return;
     }
     if (len != want) {
@@ -242,14 +271,11 @@ static void handle_command(const uint8_t *f, uint8_t n) {
             exo_rotation_set_auto(&exo_app.rot, p[EXO_AUTO_ROTATION_OFF_ENABLE]);
         }
         break;
-    case EXO_FRAME_PING: {
-        uint8_t *q = payload();
-        exo_put_u32(&q[EXO_PONG_OFF_TOKEN], exo_get_u32(&p[EXO_PING_OFF_TOKEN]));
-        (void)send_frame(EXO_FRAME_PONG, EXO_PONG_LEN);
+    case EXO_FRAME_PING:
+        queue_reply(EXO_FRAME_PONG, 0, 0, 0, exo_get_u32(&p[EXO_PING_OFF_TOKEN]));
         return;
-    }
     case EXO_FRAME_GET_INFO:
-        send_info();
+        queue_reply(EXO_FRAME_INFO, 0, 0, 0, 0);
         return;
     case EXO_FRAME_HEARTBEAT:
         break;
@@ -264,7 +290,23 @@ static void handle_command(const uint8_t *f, uint8_t n) {
     default:
         break;
     }
-    send_ack(type, seq, result);
+    queue_reply(EXO_FRAME_ACK, type, seq, result, 0);
+}
+
+static void send_replies(void) {
+    for (uint8_t k = 0; k < n_replies; k++) {
+        const reply_t *r = &replies[k];
+        if (r->type == EXO_FRAME_ACK) {
+            send_ack(r->a, r->seq, r->result);
+        } else if (r->type == EXO_FRAME_PONG) {
+            uint8_t *q = payload();
+            exo_put_u32(&q[EXO_PONG_OFF_TOKEN], r->token);
+            (void)send_frame(EXO_FRAME_PONG, EXO_PONG_LEN);
+        } else {
+            send_info();
+        }
+    }
+    n_replies = 0;
 }
 
 static void process_rx(void) {
@@ -335,6 +377,7 @@ void exo_app_boot(uint8_t reset_cause) {
     rx_len = 0;
     rx_overlong = 0;
     tel_pending = 0;
+    n_replies = 0;
     exo_app.reset_cause = reset_cause;
     exo_app.decimation = EXO_TELEMETRY_DECIMATION;
     exo_app.safe = 1;
@@ -342,6 +385,7 @@ void exo_app_boot(uint8_t reset_cause) {
     exo_app.tick_us = hal_micros();
     exo_faults_clear_all(&exo_app.faults);
     exo_rotation_reset(&exo_app.rot, T);
+    exo_control_init(&exo_app.ctl, T);
 #if defined(EXO_CAN)
     exo_can_reset(&exo_app.can);
 #endif
@@ -366,6 +410,9 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     process_rx();
     if (exo_app.running && EXO_HEARTBEAT_TICKS > 0 && ++exo_app.hb_ticks > EXO_HEARTBEAT_TICKS) {
         enter_fault(EXO_FAULT_HEARTBEAT_LOST, 0xFFFFu);
+    }
+    if (!hal_sensors_wait()) {
+        exo_sensor_predict_all(&exo_app.ctl);
     }
     uint16_t first_bad;
     uint8_t n_bad = exo_control_step(&exo_app.ctl, T, exo_app.rot.period, &first_bad);
@@ -393,4 +440,9 @@ void exo_app_tick(uint8_t ticks_elapsed) {
         exo_app.decim_count = 0;
         snapshot_telemetry();
     }
+    hal_sensors_release();
+}
+
+void exo_sensor_sample_isr(uint8_t sensor, uint16_t count) {
+    exo_sensor_sample(&exo_app.ctl, sensor, count);
 }

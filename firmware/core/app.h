@@ -51,9 +51,10 @@ void exo_app_boot(uint8_t reset_cause);
 /* One control tick.  ticks_elapsed > 1 means ticks were missed: an overrun fault.  Ends
  * with the outputs written and the telemetry snapshot taken. */
 void exo_app_tick(uint8_t ticks_elapsed);
-/* Work that may wait for the idle time after a tick: the fault_event frames of faults that
- * latched (the drive is already safe), then CRC, COBS and queueing of the telemetry
- * snapshot.  Call it after exo_app_tick, before the next tick. */
+/* Work that may wait for the idle time after a tick: CRC, COBS and queueing of the
+ * telemetry snapshot, then the replies to this tick's commands (acted on in the tick), then
+ * the fault_event frames of faults that latched (the drive is already safe).  Call it after
+ * exo_app_tick, before the next tick. */
 void exo_app_background(void);
 uint8_t exo_app_flags(void);
 

@@ -67,35 +67,50 @@ void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int1
     estimator_update(e, x, v, y, valid);
 }
 
+void exo_control_init(exo_control_t *c, const exo_tables_t *T) {
+    exo_estimator_load(&c->e, T);
+    c->adc_lo = hal_flash_u16(&T->adc_min);
+    c->adc_hi = hal_flash_u16(&T->adc_max);
+    c->adc_zero = hal_flash_i16(&T->adc_zero);
+}
+
+void exo_sensor_sample(exo_control_t *c, uint8_t i, uint16_t count) {
+    if (i >= EXO_NMASS) {
+        return;
+    }
+    if (i == 0) {
+        c->n_bad = 0;
+        c->first_bad = 0xFFFFu;
+    }
+    uint8_t valid = (uint8_t)(count >= c->adc_lo && count <= c->adc_hi);
+    if (!valid && c->n_bad++ == 0) {
+        c->first_bad = i;
+    }
+    /* modulo 2^16: exact for every count inside the window (codegen sized POS_SHIFT so),
+     * and y is not used for the others */
+    int16_t y = (int16_t)(uint16_t)((uint16_t)(count << EXO_POS_SHIFT) - (uint16_t)c->adc_zero);
+    if (!c->primed) {
+        c->x[i] = valid ? y : 0;
+        c->x[EXO_NMASS + i] = 0;
+    } else {
+        estimator_update(&c->e, &c->x[i], &c->x[EXO_NMASS + i], y, valid);
+    }
+    if (i == EXO_NMASS - 1u) {
+        c->primed = 1;
+    }
+}
+
+void exo_sensor_predict_all(exo_control_t *c) {
+    for (uint8_t i = 0; i < EXO_NMASS; i++) {
+        estimator_update(&c->e, &c->x[i], &c->x[EXO_NMASS + i], 0, 0);
+    }
+}
+
 uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
                          uint16_t *first_bad) {
-    exo_estimator_t e;
-    exo_estimator_load(&e, T);
-    const uint16_t lo = hal_flash_u16(&T->adc_min);
-    const uint16_t hi = hal_flash_u16(&T->adc_max);
-    const int16_t zero = hal_flash_i16(&T->adc_zero);
-    uint8_t n_bad = 0;
-    *first_bad = 0xFFFFu;
-    for (uint8_t i = 0; i < EXO_NMASS; i++) {
-        uint16_t count = hal_adc_wait(i);
-        uint8_t valid = (uint8_t)(count >= lo && count <= hi);
-        if (!valid && n_bad++ == 0) {
-            *first_bad = i;
-        }
-        /* modulo 2^16: exact for every count inside the window (codegen sized POS_SHIFT so),
-         * and y is not used for the others */
-        int16_t y = (int16_t)(uint16_t)((uint16_t)(count << EXO_POS_SHIFT) - (uint16_t)zero);
-        if (!c->primed) {
-            c->x[i] = valid ? y : 0;
-            c->x[EXO_NMASS + i] = 0;
-        } else {
-            estimator_update(&e, &c->x[i], &c->x[EXO_NMASS + i], y, valid);
-        }
-    }
-    hal_adc_release();
-    c->primed = 1;
+    *first_bad = c->first_bad;
     exo_gain_product(c, T, period);
-    return n_bad;
+    return c->n_bad;
 }
 
 uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse) {

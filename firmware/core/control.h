@@ -9,15 +9,20 @@
 #include "hal.h"
 
 typedef struct {
-    int16_t x[EXO_NX]; /* x_hat: EXO_NMASS positions, then EXO_NMASS velocities */
-    int16_t u[EXO_NU]; /* force per ESA after saturation (0 for inactive ESAs) */
-    uint8_t primed;    /* 0 until the first measurement seeded the positions */
-} exo_control_t;
-
-typedef struct {
     uint16_t tsv, a, b;     /* unsigned 0.16 mantissas (EXO_EST_Q) */
     int16_t pos_limit, vel_limit;
 } exo_estimator_t;
+
+typedef struct {
+    int16_t x[EXO_NX]; /* x_hat: EXO_NMASS positions, then EXO_NMASS velocities */
+    int16_t u[EXO_NU]; /* force per ESA after saturation (0 for inactive ESAs) */
+    uint8_t primed;    /* 0 until the first measurement seeded the positions */
+    uint8_t n_bad;     /* sensors of this tick outside the ADC window */
+    uint16_t first_bad; /* the first of them, 0xFFFF if none */
+    exo_estimator_t e; /* constants, loaded from the tables at boot */
+    uint16_t adc_lo, adc_hi;
+    int16_t adc_zero;
+} exo_control_t;
 
 void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T);
 
@@ -68,11 +73,20 @@ static EXO_ALWAYS_INLINE int16_t exo_clamp16(int32_t v, int16_t lim) {
     return v > lim ? lim : (v < -lim ? (int16_t)-lim : (int16_t)v);
 }
 
-/* Run the estimator for each sensor as soon as hal_adc_wait says it is converted (so it
- * overlaps the conversions of the next sensors), then u = -K^period x_hat on the active
- * rows, saturated.  Returns the number of sensors outside the ADC
- * window; *first_bad is the first of them (0xFFFF if none).  Out-of-window sensors are
- * predicted, not corrected. */
+/* Load the estimator constants and the ADC calibration (at boot, after the CRC check). */
+void exo_control_init(exo_control_t *c, const exo_tables_t *T);
+
+/* Sensor i's count of this tick, for i = 0 .. EXO_NMASS-1 in order: range check, then the
+ * alpha-beta update (an out-of-window sensor is predicted, not corrected; the first tick
+ * seeds x_hat = y).  The back end calls it as each sample arrives: on the AVR from the ADC
+ * interrupt, in the idle end of the previous period, so the estimate is ready at the tick;
+ * in SIL at the tick, before exo_app_tick. */
+void exo_sensor_sample(exo_control_t *c, uint8_t i, uint16_t count);
+/* No samples this tick (an overrun skipped the sequence): predict every sensor. */
+void exo_sensor_predict_all(exo_control_t *c);
+
+/* u = -K^period x_hat on the active rows, saturated.  Returns the number of sensors of this
+ * tick outside the ADC window (*first_bad the first, 0xFFFF if none). */
 uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
                          uint16_t *first_bad);
 

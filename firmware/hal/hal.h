@@ -24,13 +24,20 @@ uint8_t hal_reset_cause(void);
 /* Clock: microseconds since boot (wraps), latched at each control tick by the back end. */
 uint32_t hal_micros(void);
 
-/* Position sensors.  The back end converts every sensor on its own (interrupt-driven, timed
- * by the hardware so that the sampling instants do not move with the main loop);
- * hal_adc_wait(i) returns sensor i's 10-bit count for this tick, waiting only if it is still
- * converting.  AVR: the sequence ends just before the tick (hal/avr/hal.c). */
-uint16_t hal_adc_wait(uint8_t sensor); /* static inline in the AVR back end (hal_adc.h) */
-/* The step has read every sensor of this tick: the back end may replace the samples. */
-void hal_adc_release(void);
+/* Start the control tick and the sensor sampling; called once, after the boot. */
+void hal_start(void);
+
+/* Position sensors.  The back end samples every sensor on its own, timed by the hardware so
+ * that the sampling instants do not move with the main loop, and hands each 10-bit count to
+ * the core's exo_sensor_sample_isr (below) in sensor order.  AVR: from the ADC interrupt, in
+ * the idle end of the previous period, so that the estimate is ready at the tick; SIL: at
+ * the tick.  hal_sensors_wait returns once this tick's sensors are all in (0: the sequence
+ * was skipped because the previous step still held the estimate, an overrun);
+ * hal_sensors_release says the tick is done with the estimate. */
+uint8_t hal_sensors_wait(void);
+void hal_sensors_release(void);
+/* Provided by the core (core/app.c), called by the back end. */
+void exo_sensor_sample_isr(uint8_t sensor, uint16_t count);
 
 /* H-bridges: duty 0..EXO_PWM_TOP, reverse = direction pin level, and the common enable. */
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse);
@@ -61,6 +68,5 @@ void hal_can_poll(void);
  * RAM copy in SIL so that the harness can corrupt it. */
 const exo_tables_t *hal_tables(void);
 #include "hal_flash.h"
-#include "hal_adc.h"
 
 #endif /* HAL_H_ */

@@ -30,6 +30,7 @@
 #define EXO_NMASS {{ nmass }}u
 #define EXO_NP {{ np }}u
 #define EXO_N_ORDER {{ n_order }}u
+#define EXO_MAX_ACTIVE {{ max_active }}u /* most ESAs driven in any period */
 {% if number_format == "float" %}
 #define EXO_NUMBER_FORMAT_FLOAT 1
 {% else %}

@@ -46,6 +46,7 @@ __all__ = [
     "TimedPlant",
     "TimingBound",
     "agreement",
+    "component_switches",
     "find_alignment",
     "replay",
     "sample_offsets",
@@ -60,16 +61,46 @@ RESIDUAL_TOL_M = 4e-11
 
 
 class AvrPwmActuator(ActuatorModel):
-    """The SIL bridge model with the duty of the ATmega2560's fast PWM, (OCR + 1) / (TOP + 1)."""
+    """The SIL bridge model with the duty of the ATmega2560's fast PWM, (OCR + 1) / (TOP + 1).
+
+    ``zero_is_off``: the firmware disconnects the compare output for a zero duty (PIL saw a
+    duty of exactly 0 on an enabled bridge), instead of leaving the one-count spike of
+    OCR = 0.
+    """
+
+    zero_is_off = False
 
     def voltage(
         self, duty: NDArray[np.integer], direction: NDArray[np.integer], enable: int
     ) -> Array:
         d = np.asarray(duty, dtype=float)
         frac = np.where(d >= self.top, 1.0, (np.clip(d, 0, self.top) + 1) / (self.top + 1))
+        if self.zero_is_off:
+            frac = np.where(d <= 0, 0.0, frac)
         sign = np.where(np.asarray(direction) == self.positive_dir_level, 1.0, -1.0)
         v = sign * frac * self.supply_voltage
         return v if enable else np.zeros_like(v)
+
+
+def _first_stable(sub: NDArray[Any], final: NDArray[Any]) -> NDArray[np.int64]:
+    """Per tick (and channel), the first substep from which ``sub`` equals the next tick's
+    first value; N when only the next tick shows it."""
+    n, N = sub.shape[0] - 1, sub.shape[1]
+    out = np.full((n, *sub.shape[2:]), N, dtype=np.int64)
+    for j in range(N - 1, -1, -1):
+        same = sub[:n, j] == final
+        out = np.where(same & (out == j + 1), j, out)
+    return out
+
+
+def component_switches(trace: PilTrace) -> tuple[NDArray[np.int64], NDArray[np.int64],
+                                                 NDArray[np.int64]]:
+    """Duty, direction and enable each switch at their own boundary: the firmware writes the
+    direction pin and the compare register at different instants, and a boundary between the
+    two sees the old duty with the new direction (on the board, for those microseconds)."""
+    assert trace.sub_duty is not None and trace.sub_dir is not None and trace.sub_en is not None
+    d, r, e = trace.sub_duty, trace.sub_dir, trace.sub_en
+    return (_first_stable(d, d[1:, 0]), _first_stable(r, r[1:, 0]), _first_stable(e, e[1:, 0]))
 
 
 def switch_boundaries(trace: PilTrace) -> NDArray[np.int64]:
@@ -102,12 +133,21 @@ class TimedPlant:
     """
 
     def __init__(self, design: SilDesign, substeps: int, switch: NDArray[np.int64],
-                 sample_offset: NDArray[np.int64], disturbance: Any = "exact") -> None:
+                 sample_offset: NDArray[np.int64], disturbance: Any = "exact",
+                 provenance: NDArray[np.int64] | None = None,
+                 outputs: tuple[SilFirmware, ActuatorModel, tuple[Any, Any, Any]] | None = None,
+                 ) -> None:
         self.p = Plant(design.A, design.Bu, design.Bd, design.Ts / substeps,
                        design.disturbance_omega, disturbance)
         self.N, self.switch, self.offset = substeps, switch, sample_offset
         self.n_mass = design.n_mass
         self.channels = np.asarray(design.adc.channels)
+        self.provenance = provenance
+        # with ``outputs`` (firmware, bridge model, component switches) the force of every
+        # substep is built from the old and new duty, direction and enable separately
+        self.outputs = outputs
+        self.old_out: tuple[Array, Array, int] | None = None
+        self.done = 0  # substeps of the current tick already run
         self.k = 0
         self.old = np.zeros(design.n_u)
         self.history: list[Array] = [self.p.x.copy()]  # state at every boundary
@@ -118,8 +158,12 @@ class TimedPlant:
         """The state the ADC sees at tick k: per mass, from its channel's boundary."""
         out = self.history[-1].copy()
         base = self.k * self.N
+        prov = None
+        if self.provenance is not None and self.k < self.provenance.shape[0]:
+            prov = self.provenance[self.k]
         for mass, ch in enumerate(self.channels):
-            b = base + int(self.offset[ch])
+            b = int(prov[ch]) if prov is not None and prov[ch] >= -base - 1 and \
+                prov[ch] != -1 else base + int(self.offset[ch])
             out[mass] = self.history[min(max(b, 0), len(self.history) - 1)][mass]
         return out
 
@@ -127,6 +171,8 @@ class TimedPlant:
         self.p.reset(x0)
         self.k = 0
         self.old[:] = 0.0
+        self.old_out = None
+        self.done = 0
         self.history = [self.p.x.copy()]
         self.tick_states = [self.p.x.copy()]
 
@@ -134,10 +180,26 @@ class TimedPlant:
         self.p.set_disturbance(weights)
 
     def step(self, force: Array) -> Array:
-        m = self.switch[min(self.k, self.switch.shape[0] - 1)]
-        for j in range(self.N):
-            self.p.step(np.where(j >= m, force, self.old))
-            self.history.append(self.p.x.copy())
+        k = min(self.k, self.switch.shape[0] - 1)
+        m = self.switch[k]
+        if self.outputs is not None:
+            fw, act, (sd, sr, se) = self.outputs
+            en = fw.read_outputs()
+            new = (fw.duty.astype(float), fw.direction.astype(float), en)
+            old = self.old_out or (np.zeros_like(new[0]), np.zeros_like(new[1]), 0)
+            n_u = len(self.old)
+            for j in range(self.done, self.N):
+                duty = np.where(j >= sd[k], new[0][:n_u], old[0][:n_u])
+                dirs = np.where(j >= sr[k], new[1][:n_u], old[1][:n_u])
+                enab = new[2] if j >= se[k] else old[2]
+                self.p.step(act.force(duty, dirs, enab))
+                self.history.append(self.p.x.copy())
+            self.old_out = (new[0].copy(), new[1].copy(), new[2])
+        else:
+            for j in range(self.done, self.N):
+                self.p.step(np.where(j >= m, force, self.old))
+                self.history.append(self.p.x.copy())
+        self.done = 0
         self.old = np.array(force, dtype=float)
         self.k += 1
         self.tick_states.append(self.p.x.copy())
@@ -163,22 +225,24 @@ class Alignment:
     """Which ADC codes the AVR step of tick k consumed, found by replaying them into SIL.
 
     ``offset``: substeps from t_k to the boundary whose codes the step used (negative: the
-    past); ``report_lag``: ticks between the step a telemetry frame describes and the tick
-    it arrived in.  ``matched`` of ``frames`` telemetry frames had x_hat and u equal, bit for
-    bit, to the SIL firmware's fed the same codes.
+    past; None: the harness's per-step provenance); ``report_lag``: ticks between the step
+    a telemetry frame describes and the tick it arrived in.  ``matched`` of ``frames``
+    telemetry frames had x_hat and u equal, bit for bit, to the SIL firmware's fed the same
+    codes.
     """
 
-    offset: int
+    offset: int | None
     report_lag: int
     matched: int
     frames: int
     first_mismatch_tick: int | None
 
 
-def replay(design: SilDesign, firmware: SilFirmware, pil: PilTrace, offset: int,
+def replay(design: SilDesign, firmware: SilFirmware, pil: PilTrace, offset: int | None,
            n_ticks: int) -> tuple[NDArray[np.int16], NDArray[np.int16]]:
     """The SIL firmware stepped open loop on the codes PIL served ``offset`` substeps from
-    each tick; returns its x_hat and u after every tick."""
+    each tick, or (``offset`` None) on exactly the codes each AVR step read, from the
+    harness's provenance; returns its x_hat and u after every tick."""
     assert pil.sub_codes is not None
     N = pil.sub_codes.shape[1]
     flat = pil.sub_codes.reshape(-1, pil.sub_codes.shape[2])
@@ -186,8 +250,15 @@ def replay(design: SilDesign, firmware: SilFirmware, pil: PilTrace, offset: int,
     runner.boot()
     xh = np.zeros((n_ticks, design.n_x), dtype=np.int16)
     u = np.zeros((n_ticks, design.n_u), dtype=np.int16)
+    prov = pil.provenance
+    ch = np.arange(flat.shape[1])
     for k in range(n_ticks):
-        firmware.set_adc(flat[min(max(0, k * N + offset), flat.shape[0] - 1)])
+        if offset is None and prov is not None and k < prov.shape[0] and np.all(prov[k] != -1):
+            rows = np.clip(prov[k], 0, flat.shape[0] - 1)
+            firmware.set_adc(flat[rows, ch])
+        else:
+            b = k * N + (offset or 0)
+            firmware.set_adc(flat[min(max(0, b), flat.shape[0] - 1)])
         if k == 0:
             firmware.uart_write(runner.host_frame("start"))
         firmware.tick()
@@ -206,13 +277,14 @@ def find_alignment(design: SilDesign, make_firmware: Any, pil: PilTrace) -> Alig
     _, u_pil = pil.telemetry("u")
     n = pil.x.shape[0]
     best: Alignment | None = None
-    for offset in range(-2 * N, N):
+    offsets: list[int | None] = [None] if pil.provenance is not None else []
+    for offset in [*offsets, *range(-2 * N, N)]:
         fw = make_firmware()
         try:
             xh, u = replay(design, fw, pil, offset, n)
         finally:
             fw.close()
-        for lag in range(4):
+        for lag in range(4):  # the frame is queued in a later step and takes ~1 ms to send
             ok, first, total = 0, None, 0
             for k, a, b in zip(ticks, xh_pil, u_pil, strict=True):
                 j = int(k) - lag
@@ -224,14 +296,14 @@ def find_alignment(design: SilDesign, make_firmware: Any, pil: PilTrace) -> Alig
                 elif first is None:
                     first = j
             cand = Alignment(offset, lag, ok, total, first)
-            if best is None or (cand.matched, -abs(offset)) > (best.matched, -abs(best.offset)):
+            if best is None or cand.matched > best.matched:
                 best = cand
     assert best is not None
     return best
 
 
 def sil_with_pil_timing(
-    design: SilDesign, firmware: SilFirmware, pil: PilTrace, input_offset: int,
+    design: SilDesign, firmware: SilFirmware, pil: PilTrace, input_offset: int | None,
     scenario: Scenario,
 ) -> SilTrace:
     """The SIL lockstep with the PIL run's timing and the AVR's fast-PWM duty.
@@ -242,12 +314,15 @@ def sil_with_pil_timing(
     assert pil.sub_duty is not None
     N = pil.sub_duty.shape[1]
     runner = Lockstep(design, firmware, scenario)
+    act = AvrPwmActuator(firmware.top, design.supply_voltage, design.force_per_volt,
+                         design.force_offset, scenario.positive_dir_level)
+    assert pil.sub_en is not None
+    act.zero_is_off = bool(np.any((pil.sub_duty == 0.0) & (pil.sub_en[..., None] == 1)))
     plant = TimedPlant(design, N, switch_boundaries(pil),
-                       np.full(len(design.adc.channels) and 16, input_offset, dtype=np.int64),
-                       scenario.disturbance)
+                       np.full(16, input_offset or 0, dtype=np.int64), scenario.disturbance,
+                       pil.provenance, (firmware, act, component_switches(pil)))
     runner.plant = plant  # type: ignore[assignment]
-    runner.act = AvrPwmActuator(firmware.top, design.supply_voltage, design.force_per_volt,
-                                design.force_offset, scenario.positive_dir_level)
+    runner.act = act
     trace = runner.run()
     trace.x = np.array(plant.tick_states[: trace.x.shape[0]])
     return trace

@@ -131,6 +131,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.compare:
             report["comparison"] = _compare(design_path, result, Path(tmp))
             ok = ok and bool(report["comparison"]["timing_bound"]["ok"])
+            ok = ok and bool(report["comparison"]["replay"]["ok"])
     report["checks_passed"] = ok
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "pil_report.json").write_text(json.dumps(report, indent=2, default=_jsonable))
@@ -163,7 +164,10 @@ def _compare(design_path: Path, result: Any, tmp: Path) -> dict[str, Any]:
         sil, _ = simulate(d, fw, Scenario(duration_s=result.trace.t.shape[0] * d.Ts))
     finally:
         fw.close()
+    from hil.pil.agreement import find_alignment
+
     tb = timing_bound(d, result.trace, sil, result.harness, result.trace.sub_duty.shape[1])
+    al = find_alignment(d, lambda: SilFirmware(sb.library, d.n_x, d.n_u), result.trace)
     n = min(sil.x.shape[0], result.trace.x.shape[0])
     return {
         "ticks": n,
@@ -171,6 +175,9 @@ def _compare(design_path: Path, result: Any, tmp: Path) -> dict[str, Any]:
         "max_position_dev_m": float(tb.deviation[: d.n_mass].max()),
         "max_velocity_dev_m_s": float(tb.deviation[d.n_mass:].max()),
         "timing_bound": tb.as_dict(),
+        "replay": {"offset": al.offset, "report_lag_ticks": al.report_lag,
+                   "frames_bit_exact": al.matched, "frames": al.frames,
+                   "ok": al.frames > 0 and al.matched == al.frames},
     }
 
 
@@ -200,4 +207,8 @@ def _print(report: dict[str, Any], out: Path) -> None:
         print(f"  PIL vs SIL over {c['ticks']} ticks: position {c['max_position_dev_m']:.3e} m "
               f"(SIL peak {c['sil_max_position_m']:.3e} m); timing explains up to ratio 1, "
               f"got {tb['ratio']:.3f}: {'ok' if tb['ok'] else 'FAILED'}", file=o)
+        rp = c["replay"]
+        print(f"  AVR vs SIL arithmetic on the codes each step read: {rp['frames_bit_exact']} of "
+              f"{rp['frames']} telemetry frames bit-exact: {'ok' if rp['ok'] else 'FAILED'}",
+              file=o)
     print(f"  wrote {out / 'pil_report.json'} and {out / 'pil_trace.npz'}", file=o)

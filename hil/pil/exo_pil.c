@@ -181,6 +181,13 @@ typedef struct {
 } harness_t;
 
 static harness_t H;
+/* compare registers as committed by their low-byte write (see hook_pwm_writes) */
+#define N_OCR (N_TIMERS * 3)
+static struct {
+    avr_io_write_t c;
+    void *param;
+} ocr_orig[N_OCR];
+static uint16_t ocr_committed[N_OCR];
 static volatile sig_atomic_t g_stop, g_signo;
 static volatile pid_t g_sender;
 
@@ -436,9 +443,9 @@ static void plant_exchange(void)
         uint16_t b = TIMER_BASE[t];
         *p++ = H.avr->data[b + 0];     /* TCCRnA */
         *p++ = H.avr->data[b + 1];     /* TCCRnB */
-        put_u16(&p, reg16(b + 0x08)); /* OCRnA */
-        put_u16(&p, reg16(b + 0x0A)); /* OCRnB */
-        put_u16(&p, reg16(b + 0x0C)); /* OCRnC */
+        put_u16(&p, ocr_committed[3 * t + 0]); /* OCRnA, as committed */
+        put_u16(&p, ocr_committed[3 * t + 1]); /* OCRnB */
+        put_u16(&p, ocr_committed[3 * t + 2]); /* OCRnC */
         put_u16(&p, reg16(b + 0x06)); /* ICRn */
     }
     for (int i = 0; i < N_PORTS; i++)
@@ -590,22 +597,38 @@ static void int_running_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     H.isr_count[v]++;
 }
 
-/* Shares the address with the timer module (simavr dispatches a write to every callback). */
-static void pwm_write_hook(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+/* The compare registers as the timer holds them.  A 16-bit OCR is written high byte first
+ * (to the TEMP register on the chip) and takes effect with the low byte; simavr stores the
+ * high byte in place at once, so a snapshot between the two instructions would read a value
+ * the hardware never has (new high, old low).  The harness wraps simavr's own low-byte
+ * handler (rather than sharing the address: simavr 1.6 allows 4 shared addresses in all)
+ * and records the pair when the low byte commits it. */
+
+static uint16_t ocr_low_addr(int i) { return (uint16_t)(TIMER_BASE[i / 3] + 0x08 + 2 * (i % 3)); }
+
+static void ocr_low_write(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
 {
-    (void)param;
-    avr->data[addr] = v;
-    H.last_pwm_write = avr->cycle;
+    int i = (int)(uintptr_t)param;
+    if (ocr_orig[i].c)
+        ocr_orig[i].c(avr, addr, v, ocr_orig[i].param);
+    else
+        avr->data[addr] = v;
+    ocr_committed[i] = (uint16_t)(avr->data[addr] | (avr->data[addr + 1] << 8));
+    if (i >= 3) /* timers 3, 4, 5 drive the bridges; timer 1 is the tick */
+        H.last_pwm_write = avr->cycle;
 }
 
 static void hook_pwm_writes(void)
 {
-    /* Writing the low byte commits a 16-bit OCR.  simavr 1.6 shares at most 4 addresses
-     * between callbacks in all, so only OCR3A and OCR5B are watched: the first and the last
-     * ESA of the default pin map, which the firmware writes in that order. */
-    static const uint16_t ocr_low[] = {0x98, 0x12A};
-    for (size_t i = 0; i < sizeof ocr_low / sizeof ocr_low[0]; i++)
-        avr_register_io_write(H.avr, ocr_low[i], pwm_write_hook, NULL);
+    for (int i = 0; i < N_OCR; i++) {
+        avr_io_addr_t io = AVR_DATA_TO_IO(ocr_low_addr(i));
+        ocr_orig[i].c = H.avr->io[io].w.c;
+        ocr_orig[i].param = H.avr->io[io].w.param;
+        H.avr->io[io].w.c = ocr_low_write;
+        H.avr->io[io].w.param = (void *)(uintptr_t)i;
+        ocr_committed[i] = (uint16_t)(H.avr->data[ocr_low_addr(i)] |
+                                      (H.avr->data[ocr_low_addr(i) + 1] << 8));
+    }
 }
 
 static void hook_interrupts(void)

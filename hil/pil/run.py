@@ -102,6 +102,9 @@ class PilTrace:
     sub_dir: NDArray[np.uint8] | None = None
     sub_en: NDArray[np.uint8] | None = None
     sub_codes: NDArray[np.uint16] | None = None  # ADC codes served from every boundary
+    # per tick and channel: the boundary (k * substeps + m, from t = 0; negative before it)
+    # whose code the tick's step read, from the harness's --provenance; -1 for no step
+    provenance: NDArray[np.int64] | None = None
 
     def telemetry(self, name: str) -> tuple[NDArray[np.int64], NDArray[Any]]:
         """(tick, values) of a telemetry field over the run's telemetry frames."""
@@ -150,7 +153,7 @@ class NetworkPlant:
         # --pty: the host on the pseudo-terminal sends `start`; the plant runs from the first
         # tick and the UART bytes never reach this side.
         self.host_driven = host_driven
-        self.run_from: int | None = 0 if host_driven else None  # boundary index of tick 0
+        self.run_from: int | None = 1 if host_driven else None  # exchange of tick 0
         self.force = np.zeros(design.n_u)
         self.recent: dict[int, Drive] = {}
         self.period = -1
@@ -215,7 +218,8 @@ class NetworkPlant:
             self._begin(n)
         out = b""
         # Early in a period, once the firmware has announced itself.
-        if self.start_sent_at is None and self.scales and n % N <= (N - 1) // 2:
+        # (exchange 0 is at cycle 0, exchange 1 the first tick: tick boundaries are n = 1 + j N)
+        if self.start_sent_at is None and self.scales and n >= 1 and (n - 1) % N <= (N - 1) // 2:
             out = self._frame("start")
             self.start_sent_at = n
         k = self.tick_of_boundary()
@@ -249,7 +253,7 @@ class NetworkPlant:
         boundaries since t = 0 with the drive each of them saw (the conversions for tick 0
         saw x = 0, which is the state at t = 0).
         """
-        b0 = ((n - 1) // self.N) * self.N
+        b0 = 1 + ((n - 2) // self.N) * self.N  # the tick boundary before the write
         self.run_from = b0
         for b in range(b0, n):
             d = self.recent[b]
@@ -296,6 +300,30 @@ class NetworkPlant:
             sub_en=self.sub_en[: n + 1],
             sub_codes=self.sub_codes[: n + 1],
         )
+
+
+PROVENANCE_DTYPE = np.dtype([("t0", "<u8"), ("exchange", "<u4", (ADC_CHANNELS,))])
+
+
+def _provenance(prov: NDArray[Any], rep: dict[str, Any], plant: NetworkPlant) -> NDArray[np.int64]:
+    """Steps to scenario ticks; exchanges to boundaries counted from t = 0.
+
+    Exchange 0 is the one at cycle 0, exchange 1 the first tick (the grid's origin), so the
+    boundary of grid tick j is exchange 1 + j N; a step belongs to the tick it started in.
+    """
+    N, run_from = plant.N, plant.run_from
+    assert run_from is not None
+    out = np.full((plant.n_ticks, ADC_CHANNELS), -1, dtype=np.int64)
+    tick_cycles = plant.cycles_per_sub * N
+    sync = int(rep["sync_cycle"])
+    for rec in prov:
+        if rec["t0"] < sync:
+            continue
+        grid_tick = (int(rec["t0"]) - sync) // tick_cycles
+        k, rem = divmod(1 + grid_tick * N - run_from, N)
+        if rem == 0 and 0 <= k < plant.n_ticks:
+            out[k] = rec["exchange"].astype(np.int64) - run_from
+    return out
 
 
 @dataclass(frozen=True)
@@ -381,11 +409,17 @@ def run_pil(
                 "--tick-cycles", str(plant.cycles_per_sub * plant.N)]
         for sym in FIRMWARE_SYMBOLS:
             args += ["--read-symbol", sym]
+        prov_file = work / "harness" / "provenance.bin"
+        prov_file.parent.mkdir(parents=True, exist_ok=True)
+        args += ["--provenance", str(prov_file)]
         timeout = options.timeout_s or 60.0 + (1.5 if host else 4.0) * seconds
         t0 = time.perf_counter()
         rep = run_with_plant(exe, args, plant, work / "harness", timeout_s=timeout)
         wall = time.perf_counter() - t0
+        prov = np.fromfile(prov_file, dtype=PROVENANCE_DTYPE)
     trace = plant.trace()
+    if plant.run_from is not None:
+        trace.provenance = _provenance(prov, rep, plant)
     if plant.run_from is None or (not host and not plant.start_acked):
         raise HarnessError(
             "the firmware never started: "

@@ -1,11 +1,12 @@
 /* AVR back end of the HAL for the ATmega2560 at 16 MHz (Arduino Mega 2560).
  *
  * Timer1 CTC: the control tick (compare A).  Compare B fires ADC_LEAD counts earlier and
- *   starts the sensor sequence, so that the conversions run in the idle end of the previous
- *   period and are done when the tick comes: the control step does not wait for them.
- * ADC: one conversion per sensor, chained by the ADC ISR, at 500 kHz (prescaler 32, 13 ADC
- *   clocks = 26 us a conversion, 16 sensors in ~420 us).  If a conversion is late anyway,
- *   hal_adc_wait waits for that sensor only.
+ *   starts the sensor sequence, so that the conversions and the estimator run in the idle
+ *   end of the previous period and the estimate is ready when the tick comes.
+ * ADC: one conversion per sensor at 500 kHz (prescaler 32, 13 ADC clocks = 26 us); the ADC
+ *   ISR passes each count to the core's estimator (exo_sensor_sample_isr) and then starts
+ *   the next conversion, so the ISR never re-enters; it runs with interrupts enabled
+ *   (ISR_NOBLOCK) so that the UART keeps its latency.  16 sensors take ~0.75 ms.
  * Timers 3/4/5: fast PWM, TOP in ICRn (EXO_PWM_TOP), prescaler 1; a channel at duty 0 has its
  *   compare output disconnected, so the pin is held low (no 1-clock spike per period).
  * USART0: U2X, interrupt-driven rings (single writer, single reader, power-of-two sizes).
@@ -27,10 +28,23 @@
 #if (EXO_TIMER1_OCR) > 65535u
 #error "control rate too low for Timer1 at /8"
 #endif
-/* Timer1 counts (F_CPU/8) for the whole sensor sequence, plus ~10% for ISR latency. */
-#define ADC_LEAD ((EXO_NMASS * 13u * 32u) / 8u + (EXO_NMASS * 13u * 32u) / 80u + 16u)
-#if ADC_LEAD * 2u > (EXO_TIMER1_OCR)
-#error "the sensor sequence takes more than half a control period at this rate"
+/* How long before the tick the sensor sequence starts, in Timer1 counts (F_CPU/8).  Per
+ * sensor: one conversion (13 ADC clocks of 32 cycles) plus the ADC ISR with the estimator
+ * (~400 cycles measured) and the UART interrupts nested in it while telemetry drains (up to
+ * ~300 more).  The long lead covers all of that, so the step never waits for the sensors;
+ * it is used when the step (estimated from the most ESAs any period drives) still fits the
+ * rest of the period, else the short lead: then the last sensors may be estimated at the
+ * start of the step. */
+#define LEAD_LONG ((EXO_NMASS * (13u * 32u + 700u)) / 8u)
+#define LEAD_SHORT ((EXO_NMASS * (13u * 32u + 400u)) / 8u)
+#define STEP_CYCLES_ESTIMATE (5000ul + 1200ul * EXO_MAX_ACTIVE)
+#if LEAD_LONG * 8ul + STEP_CYCLES_ESTIMATE + 2000ul <= (EXO_TIMER1_OCR + 1ul) * 8ul
+#define ADC_LEAD LEAD_LONG
+#else
+#define ADC_LEAD LEAD_SHORT
+#endif
+#if ADC_LEAD + 500u > (EXO_TIMER1_OCR)
+#error "the 16-sensor sequence (~0.8 ms) leaves no time for the step at this control rate"
 #endif
 
 extern uint8_t hal_avr_reset_cause_saved;
@@ -39,8 +53,8 @@ volatile uint8_t hal_avr_ticks_pending;
 static volatile uint32_t micros_at_tick;
 
 static const uint8_t adc_channel[EXO_NMASS] = EXO_ADC_CHANNELS;
-volatile uint16_t hal_avr_adc_value[EXO_NMASS];
-volatile uint8_t hal_avr_adc_done;
+static volatile uint8_t adc_done;    /* sensors handed to the core in this sequence */
+static volatile uint8_t adc_skipped; /* this tick's sequence was not started (overrun) */
 
 static uint8_t tx_buf[TX_SIZE];
 static volatile uint8_t tx_head, tx_tail; /* uint8 indices wrap at 256 = TX_SIZE */
@@ -165,12 +179,19 @@ void hal_init(void) {
     OCR1A = EXO_TIMER1_OCR;
     OCR1B = EXO_TIMER1_OCR - ADC_LEAD;
     TCNT1 = 0;
-    TIMSK1 = _BV(OCIE1A) | _BV(OCIE1B);
 #if defined(EXO_CAN)
     hal_avr_can_init();
 #endif
     wdt_enable(WDTO_60MS);
     sei();
+}
+
+void hal_start(void) {
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        TCNT1 = 0;
+        TIFR1 = _BV(OCF1A) | _BV(OCF1B);
+        TIMSK1 = _BV(OCIE1A) | _BV(OCIE1B);
+    }
 }
 
 uint8_t hal_reset_cause(void) { return (uint8_t)(hal_avr_reset_cause_saved & 0x0Fu); }
@@ -184,18 +205,22 @@ volatile uint8_t hal_avr_reading;
 volatile uint8_t hal_avr_late;
 
 ISR(TIMER1_COMPB_vect) {
-    /* a step still reading its sensors now would mix in the next tick's samples: overrun */
+    /* a step still holding the estimate: skip this sequence rather than change the estimate
+     * under it; the step is reported as an overrun */
     if (hal_avr_reading) {
         hal_avr_late = 1;
+        adc_skipped = 1;
+        return;
     }
-    hal_avr_adc_done = 0;
+    adc_skipped = 0;
+    adc_done = 0;
     adc_select_and_start(adc_channel[0]);
 }
 
-ISR(ADC_vect) {
-    uint8_t i = hal_avr_adc_done;
-    hal_avr_adc_value[i] = ADC;
-    hal_avr_adc_done = ++i;
+ISR(ADC_vect, ISR_NOBLOCK) {
+    uint8_t i = adc_done;
+    exo_sensor_sample_isr(i, ADC);
+    adc_done = ++i;
     if (i < EXO_NMASS) {
         adc_select_and_start(adc_channel[i]);
     }
@@ -208,7 +233,13 @@ uint32_t hal_micros(void) {
 }
 
 
-void hal_adc_release(void) { hal_avr_reading = 0; }
+uint8_t hal_sensors_wait(void) {
+    while (!adc_skipped && adc_done < EXO_NMASS) {
+    }
+    return (uint8_t)!adc_skipped;
+}
+
+void hal_sensors_release(void) { hal_avr_reading = 0; }
 
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
     if (channel >= EXO_NU) {

@@ -8,9 +8,9 @@
 
 extern uint8_t _end; /* end of .bss, from the linker */
 extern volatile uint8_t hal_avr_ticks_pending;
-/* Set by main before the control step, cleared by hal_adc_release once the step has read
- * its sensors; the sampling ISR sets hal_avr_late if it finds it still set (the samples are
- * about to be replaced under the step): main reports that as an overrun. */
+/* Set by main before the control step, cleared by hal_sensors_release at its end; the
+ * sampling ISR finding it still set skips the sequence and sets hal_avr_late: main reports
+ * that as an overrun. */
 extern volatile uint8_t hal_avr_reading;
 extern volatile uint8_t hal_avr_late;
 /* Bytes between the end of .bss and the deepest stack use seen so far (0 until the first

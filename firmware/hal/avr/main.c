@@ -23,8 +23,7 @@ volatile uint16_t exo_step_cycles_max;
 int main(void) {
     hal_init();
     exo_app_boot(hal_reset_cause());
-    /* ticks that fell during the boot's table check are not overruns */
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { hal_avr_ticks_pending = 0; }
+    hal_start();
     for (;;) {
         uint8_t n;
         while ((n = hal_avr_ticks_pending) == 0) {
@@ -46,7 +45,6 @@ int main(void) {
         uint16_t c;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { c = TCNT1; }
         c = (uint16_t)(c * 8u);
-        hal_avr_reading = 0; /* a step that latched a fault may not have read them all */
         exo_step_cycles_last = c;
         if (c > exo_step_cycles_max) {
             exo_step_cycles_max = c;

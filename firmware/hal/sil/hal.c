@@ -20,12 +20,12 @@ uint8_t hal_reset_cause(void) { return hal_sil.reset_cause; }
 
 uint32_t hal_micros(void) { return hal_sil.micros; }
 
-uint16_t hal_adc_wait(uint8_t sensor) {
-    static const uint8_t channel[EXO_NMASS] = EXO_ADC_CHANNELS;
-    return hal_sil.adc[channel[sensor] & 15u];
-}
+void hal_start(void) {}
 
-void hal_adc_release(void) {}
+/* sil_tick hands the sensors to the core before the tick (hal/sil/sil_api.c) */
+uint8_t hal_sensors_wait(void) { return 1; }
+
+void hal_sensors_release(void) {}
 
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
     if (channel < EXO_NU) {

@@ -34,6 +34,7 @@ void sil_reset(uint8_t reset_cause) {
     hal_sil.reset_cause = reset_cause;
     hal_init();
     exo_app_boot(hal_reset_cause());
+    hal_start();
 }
 
 void sil_set_adc(const uint16_t counts[16]) {
@@ -51,6 +52,11 @@ void sil_tick(void) {
         }
     }
     overrun_missed = 0;
+    /* what the ADC interrupt does on the board before the tick: every sensor, in order */
+    static const uint8_t channel[EXO_NMASS] = EXO_ADC_CHANNELS;
+    for (uint8_t i = 0; i < EXO_NMASS; i++) {
+        exo_sensor_sample_isr(i, hal_sil.adc[channel[i] & 15u]);
+    }
     exo_app_tick(elapsed);
     exo_app_background();
 }
