@@ -47,8 +47,14 @@ orbits of the node's stabiliser (orbital branching: "some ESA of orbit O is on" 
 by one of them, "all of O off" by the other child).
 
 Search: every problem is a sweep over rows "exactly k ESAs on", each a best-first branch and
-bound on the node bound, sharing one memo; the first leaf is reached by a dive (deepest first
-on equal bounds) and the branching ESA is the free one the best dual charges most.
+bound on the node bound, sharing one memo.  Until a row has an incumbent it dives depth first,
+"on" children first, starting from the previous row's optimum (then adding the ESA the dual
+charges least); afterwards the branching ESA is the free one the best dual charges most.  An
+interior node spends an SDP on its own bound only when that could prune it: there is a
+threshold, the node has at least two leaves, and no memoised value already shows
+g(U, W_min) below the threshold (a value of (I', W') with I' <= U, W' >= W_min is an upper
+bound on it).  Under ``external`` mu is monotone, so rows are swept from N down and each
+starts from the next row's optimum as its bound; "fewest ESAs" bisects on k there.
 """
 
 from __future__ import annotations
@@ -239,6 +245,8 @@ class SelectionSearch:
         self.solver_calls = 0
         self.memo_hits = 0
         self.log: list[str] = []
+        # a selection the dive for a first incumbent starts from (the last row's optimum)
+        self.hint = 0
         # dominance table: every image of every evaluation
         self._tab_I: list[int] = []
         self._tab_W: list[int] = []
@@ -399,10 +407,10 @@ class SelectionSearch:
                                   bounded))
 
         def pop() -> tuple[float, int, int, int, int, bool]:
-            # until a first incumbent exists, dive: deepest node first, then smallest bound
+            # until a first incumbent exists, dive: deepest node first, "on" child first
             if inc is not None:
                 return heapq.heappop(heap)
-            j = min(range(len(heap)), key=lambda t: (heap[t][1], heap[t][0], heap[t][2]))
+            j = min(range(len(heap)), key=lambda t: (heap[t][1], heap[t][2]))
             item = heap[j]
             heap[j] = heap[-1]
             heap.pop()
@@ -449,7 +457,7 @@ class SelectionSearch:
                     cheap, _ = self.node_lower(L, U, k)
                     push(max(lb, cheap), L, U, True)
                     continue
-                self._branch(L, U, k, arg, lb, push)
+                self._branch(L, U, k, arg, lb, push, diving=inc is None)
             except _Deadline:
                 push(lb, L, U, bounded)
                 proven = False
@@ -461,8 +469,8 @@ class SelectionSearch:
                      if ev is not inc and ev.lower < thr * (1.0 - 2.0 * REL_TOL)]
         if uncertain:
             self.log.append(
-                f"row {k}: SDPs of {[_esas(S) for S in uncertain]} were not certified; the row "
-                "is not proven"
+                f"row {k}: no valid lower bound (no usable dual, no converged solve) for "
+                f"{[_esas(S) for S in uncertain]}; the row is not proven"
             )
         if proven and not uncertain:
             # every node left has a bound >= the incumbent (or the cutoff)
@@ -476,14 +484,24 @@ class SelectionSearch:
 
     def _branch(
         self, L: int, U: int, k: int, arg: int, lb: float,
-        push: Callable[[float, int, int, bool], None],
+        push: Callable[[float, int, int, bool], None], *, diving: bool = False,
     ) -> None:
+        """Split on one free ESA (or its orbit under the node's stabiliser).
+
+        While diving for a first incumbent the "on" child takes the hinted ESAs first (the
+        previous row's optimum), then the free ESA the dual charges least; afterwards the
+        branching ESA is the one it charges most (its "on" child gets the largest bound).
+        """
         free = U & ~L
         stab = self.group.stabiliser([L, U]) if self.group.order > 1 else [tuple(range(self.n))]
         orbits = element_orbits(stab, free)
         z = self._arrays()[3][arg] if arg >= 0 else None
-        if z is not None and not np.isnan(z[0]):
-            i = max(_esas(free), key=lambda e: (z[e - 1], -e)) - 1
+        has_z = z is not None and not np.isnan(z[0])
+        if diving and self.hint & free:
+            i = _esas(self.hint & free)[0] - 1
+        elif has_z:
+            sign = -1.0 if diving else 1.0
+            i = max(_esas(free), key=lambda e: (sign * z[e - 1], -e)) - 1  # type: ignore[index]
         else:
             i = _esas(free)[0] - 1
         orbit = next(o for o in orbits if (o >> i) & 1)
@@ -536,6 +554,8 @@ class SelectionSearch:
             r = probe(k)
             if r.best is not None or not r.proven:
                 return r, [rows[j] for j in sorted(rows)]
+            best_known = self.best_known(k)  # below the target in no case; still a good start
+            self.hint = best_known.inputs if best_known is not None else self.hint
         return None, [rows[j] for j in sorted(rows)]
 
     def weighted(self, weight: float) -> tuple[RowOutcome | None, list[RowOutcome], float]:
@@ -549,6 +569,8 @@ class SelectionSearch:
             r = self.row(k, best_obj - weight * k)
             rows.append(r)
             lower = min(lower, r.lower + weight * k)
+            if r.best is not None:
+                self.hint = r.best.inputs
             if r.best is not None and r.best.mu + weight * k < best_obj:
                 best_obj = r.best.mu + weight * k
                 best = r
@@ -576,6 +598,7 @@ class SelectionSearch:
                 break
             if r.best is not None:
                 below = max(below, r.best.lower)
+                self.hint = r.best.inputs
         return sorted(rows, key=lambda r: r.k)
 
 
@@ -833,8 +856,9 @@ def _build_search(
             f"every ESA (1..{n}) is listed in periods.damaged; nothing is left to select; "
             "remove repaired ESAs from periods.damaged"
         )
+    # the dual bounds need CVXOPT's duals; another configured solver runs through solve_mu
     ev = evaluator or sdp_evaluator(model, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
-                                    solver=solver)
+                                    solver=solver, duals=solver.lower() in ("auto", "cvxopt"))
     return SelectionSearch(
         n, ev, lambda I: is_stabilisable(model.A, model.Bu[:, mask_to_gamma(I, n)]),
         model.disturbance_model, group=group or network_symmetry_group(model), allowed=allowed,

@@ -101,6 +101,7 @@ class PerformanceConfig(_Section):
     position_weight: Positive = 0.1
     velocity_weight: NonNegative = 0.0
     input_weight: NonNegative = 0.01
+    output_form: Literal["paper", "stacked"] = "paper"
     rho: Positive = 2.8284
     u_max_N: Positive = 250.0
     per_actuator_limit: bool = False

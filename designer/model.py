@@ -165,8 +165,15 @@ def build_model(cfg: Config) -> Model:
     Bu = np.vstack([np.zeros((n_mass, net.n_esa)), Minv @ Fmap])
     n_u = net.n_esa
     C = np.hstack([perf.position_weight * np.eye(n_mass), perf.velocity_weight * np.eye(n_mass)])
-    D = np.zeros((n_mass, n_u))
-    D[:n_u, :n_u] = perf.input_weight * np.eye(n_u)
+    if perf.output_form == "paper":
+        # the paper's D = [w I_nu; 0] adds ESA i's force to the output row of mass i (not of
+        # the ESA's own masses 2i, 2i+1), which breaks the network's mirror symmetry
+        D = np.zeros((n_mass, n_u))
+        D[:n_u, :n_u] = perf.input_weight * np.eye(n_u)
+    else:
+        # p = [C x; w u]: the same weights on separate rows, symmetric with the network
+        C = np.vstack([C, np.zeros((n_u, 2 * n_mass))])
+        D = np.vstack([np.zeros((n_mass, n_u)), perf.input_weight * np.eye(n_u)])
     return Model(
         A=A,
         Bu=Bu,

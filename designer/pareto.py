@@ -21,7 +21,14 @@ from numpy.typing import NDArray
 from designer.bnb import Progress, RowOutcome, _build_search, mask_to_gamma
 from designer.model import Model
 
-__all__ = ["ParetoResult", "ParetoRow", "format_pareto", "pareto_front", "plot_pareto"]
+__all__ = [
+    "ParetoResult",
+    "ParetoRow",
+    "format_pareto",
+    "format_row",
+    "pareto_front",
+    "plot_pareto",
+]
 
 
 @dataclass(frozen=True)

@@ -527,6 +527,11 @@ def design_rotation(
             except _Deadline:
                 break
             cands.append(_candidate(model, cfg, search, cost, S, ev))
+        if not cands and deadline is not None and time.perf_counter() >= deadline:
+            raise InfeasibleDesign(
+                f"the time limit ({time_limit} s) ran out after {search.sdps} SDPs, before "
+                "the first selection was certified; give more time (--time-limit)"
+            )
         if not cands:
             raise InfeasibleDesign(
                 "no selection is stabilisable and certified within periods.min_active.."

@@ -57,6 +57,7 @@ from designer.lmi import (
     synthesize,
 )
 from designer.model import Model
+from designer.solvers.affine_sdp import solve_affine_sdp
 from designer.solvers.cvxpy_model import STATUS_MAP
 
 __all__ = ["PAPER_ALPHA_B", "SCAResult", "method_b", "sca_relaxation"]
@@ -141,6 +142,69 @@ def _sca_problem(
     return prob, {"P": P, "Y": Y, "g": g, "mu1": mu1}
 
 
+def _sca_direct(
+    Az: Array, Bz: Array, Bdz: Array | None, Cz: Array, D: Array, alpha: float, eps: float,
+    weight: float, allowed: NDArray[np.bool_], u2_over_rho2: float, g0: Array, Y0: Array,
+) -> tuple[dict[str, Array | float] | None, str, int, float]:
+    """The same subproblem as :func:`_sca_problem`, as conic data for CVXOPT directly.
+
+    x = [vech(P), vec_rows(Y), g, mu1]; the three LMIs are the numpy transcription of the
+    cvxpy statement above (tested against it), minimised with ``solve_affine_sdp``.
+    """
+    n, m = Bz.shape
+    n_p = Cz.shape[0]
+    a, b = np.tril_indices(n)
+    nP = a.size
+    Wd0, Wo0 = _points(Bz, D, n_p, g0, Y0)
+    Kd0 = Wd0 @ Wd0.T
+    Ko0 = Wo0 @ Wo0.T
+    r = SQRT_HALF
+
+    def unpack(x: Array) -> tuple[Array, Array, Array, float]:
+        P = np.zeros((n, n))
+        P[a, b] = x[:nP]
+        P[b, a] = x[:nP]
+        Y = x[nP:nP + m * n].reshape(m, n)
+        return P, Y, x[nP + m * n:nP + m * n + m], float(x[-1])
+
+    def blocks(x: Array) -> list[Array]:
+        # affine in x: the constant parts (Kd0, Ko0, eye) enter F0 = blocks(0) only once
+        P, Y, g, mu1 = unpack(x)
+        BG = Bz * g[None, :]
+        Wc, Wv = BG - Y.T, BG + Y.T
+        top = -(Az @ P + P @ Az.T + alpha * P) + 0.5 * (Wd0 @ Wv.T + Wv @ Wd0.T - Kd0)
+        Bd = BG if Bdz is None else Bdz
+        n_d = Bd.shape[1]
+        decay = np.block([
+            [top, -Bd, r * Wc],
+            [-Bd.T, alpha * np.eye(n_d), np.zeros((n_d, m))],
+            [r * Wc.T, np.zeros((m, n_d)), np.eye(m)],
+        ])
+        U = np.vstack([np.zeros((n, m)), D * g[None, :]])
+        V = np.vstack([Y.T, np.zeros((n_p, m))])
+        Woc, Wov = U + V, U - V
+        S = np.block([[P - eps * np.eye(n), P @ Cz.T], [Cz @ P, mu1 * np.eye(n_p)]])
+        S = S + 0.5 * (Wo0 @ Wov.T + Wov @ Wo0.T - Ko0)
+        output = np.block([[S, r * Woc], [r * Woc.T, np.eye(m)]])
+        inp = np.block([[u2_over_rho2 * P, Y.T], [Y, np.eye(m)]])
+        return [decay, output, inp]
+
+    nvar = nP + m * n + m + 1
+    c = np.zeros(nvar)
+    c[nP + m * n:nP + m * n + m] = weight
+    c[-1] = 1.0
+    # 0 <= g <= allowed as Gl x <= hl
+    Gl = np.zeros((2 * m, nvar))
+    Gl[np.arange(m), nP + m * n + np.arange(m)] = -1.0
+    Gl[m + np.arange(m), nP + m * n + np.arange(m)] = 1.0
+    hl = np.concatenate([np.zeros(m), allowed.astype(float)])
+    x, status, iters, wall = solve_affine_sdp(c, blocks, Gl=Gl, hl=hl)
+    if x is None:
+        return None, status, iters, wall
+    P, Y, g, mu1 = unpack(x)
+    return {"P": P, "Y": Y, "g": g, "mu1": mu1, "L": float(c @ x)}, status, iters, wall
+
+
 def _points(Bz: Array, D: Array, n_p: int, g0: Array, Y0: Array) -> tuple[Array, Array]:
     """The concave parts' factors W_v at (g0, Y0): decay B G0 + Y0', output [0; D G0] - [Y0'; 0]."""
     n, m = Bz.shape
@@ -182,9 +246,11 @@ def sca_relaxation(
     max_iter, tol : int, float
         Stopping rule: |L_k - L_{k-1}| < tol, or max_iter subproblems.
     solver : str
-        A cvxpy conic solver name for the subproblems.  CVXOPT by default: with Clarabel the
-        SCA values were seen to rise between iterations (0.0126 -> 0.0171 on a 3-ESA chain),
-        which the theory excludes, so its points were inaccurate.
+        "CVXOPT" (default): the subproblem built directly as conic data
+        (:mod:`designer.solvers.affine_sdp`); any other name is a cvxpy conic solver
+        ("CVXPY-CVXOPT" for CVXOPT through cvxpy).  With Clarabel the SCA values were seen to
+        rise between iterations (0.0126 -> 0.0171 on a 3-ESA chain), which the theory
+        excludes; a rise now stops the iteration at the last good iterate, whatever solver.
 
     Returns
     -------
@@ -205,28 +271,26 @@ def sca_relaxation(
     converged = False
     mu1 = start.mu**2
     P_last: Array | None = None
+    u2r2 = (u_max / rho) ** 2
     for k in range(max_iter):
-        t0 = time.perf_counter()
-        prob, var = _sca_problem(
-            Az, Bz, Bdz, Cz, D, alpha, p_min_eig, weight, allowed, (u_max / rho) ** 2, g0, Y0)
-        try:
-            prob.solve(solver=solver)
-            status = STATUS_MAP.get(prob.status, "unknown")
-        except cp.error.SolverError:
-            status = "error"
-        wall = time.perf_counter() - t0
-        stats = prob.solver_stats
-        iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
+        point, status, iters, wall = _subproblem(
+            solver, Az, Bz, Bdz, Cz, D, alpha, p_min_eig, weight, allowed, u2r2, g0, Y0)
         records.append(SolveRecord(f"sca[{k}]", solver, status, iters, 1e-8, wall))
-        if var["g"].value is None or status not in ("optimal", "optimal_inaccurate"):
+        # every subproblem contains the previous iterate, so a rise in L means the solver's
+        # point is not the subproblem's optimum: keep the last good iterate instead
+        prev = history[-1] if history else start.mu**2 + weight * float(allowed.sum())
+        bad = point is None or status not in ("optimal", "optimal_inaccurate", "unknown")
+        if bad or float(point["L"]) > prev * (1 + 1e-6) + 1e-12:  # type: ignore[index]
             if progress is not None:
-                progress(f"SCA {k + 1}: solver status {status}; stopping at the last iterate")
+                progress(f"SCA {k + 1}: solver status {status}, no descent; stopping at the "
+                         "last iterate")
             break
-        L = float(prob.value)
-        g0 = np.clip(np.asarray(var["g"].value, dtype=float), 0.0, 1.0)
-        Y0 = np.asarray(var["Y"].value, dtype=float)
-        P_last = np.asarray(var["P"].value, dtype=float)
-        mu1 = float(var["mu1"].value)
+        assert point is not None
+        L = float(point["L"])
+        g0 = np.clip(np.asarray(point["g"], dtype=float), 0.0, 1.0)
+        Y0 = np.asarray(point["Y"], dtype=float)
+        P_last = np.asarray(point["P"], dtype=float)
+        mu1 = float(point["mu1"])
         history.append(L)
         if progress is not None:
             progress(f"SCA {k + 1}: L = {L:.6g}, Gamma = {np.round(g0, 3).tolist()} "
@@ -237,6 +301,34 @@ def sca_relaxation(
     objective = history[-1] if history else float("nan")
     return SCAResult(g0, mu1, objective, history, records, converged, P_last,
                      Y0 if P_last is not None else None)
+
+
+def _subproblem(
+    solver: str, Az: Array, Bz: Array, Bdz: Array | None, Cz: Array, D: Array, alpha: float,
+    eps: float, weight: float, allowed: NDArray[np.bool_], u2r2: float, g0: Array, Y0: Array,
+) -> tuple[dict[str, Array | float] | None, str, int, float]:
+    """One SCA subproblem: CVXOPT on the direct conic form, any other solver through cvxpy.
+
+    "CVXPY-CVXOPT" names CVXOPT reached through cvxpy (the reference for the direct form).
+    """
+    if solver == "CVXOPT":
+        return _sca_direct(Az, Bz, Bdz, Cz, D, alpha, eps, weight, allowed, u2r2, g0, Y0)
+    t0 = time.perf_counter()
+    prob, var = _sca_problem(Az, Bz, Bdz, Cz, D, alpha, eps, weight, allowed, u2r2, g0, Y0)
+    try:
+        prob.solve(solver=solver.removeprefix("CVXPY-"))
+        status = STATUS_MAP.get(prob.status, "unknown")
+    except cp.error.SolverError:
+        status = "error"
+    wall = time.perf_counter() - t0
+    stats = prob.solver_stats
+    iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
+    if var["g"].value is None or prob.value is None:
+        return None, status, iters, wall
+    point: dict[str, Array | float] = {k: np.asarray(v.value, dtype=float) for k, v in var.items()}
+    point["L"] = float(prob.value)
+    point["mu1"] = float(var["mu1"].value)
+    return point, status, iters, wall
 
 
 def _finite(x: float) -> float | None:

@@ -174,7 +174,7 @@ def stack_estimate(elf: Path, obj_dir: Path) -> tuple[int, tuple[str, ...]]:
                   reverse=True)
     # the ADC interrupt runs with interrupts enabled (ISR_NOBLOCK, the estimator), so one
     # other interrupt can nest in it: count the two deepest handlers on top of main
-    (isr_d, isr_chain), (isr2_d, isr2_chain) = (isrs + [(0, ()), (0, ())])[:2]
+    (isr_d, isr_chain), (isr2_d, isr2_chain) = [*isrs, (0, ()), (0, ())][:2]
     # main is called from the start-up code; each interrupt pushes its return address
     total = main_d + RET_ADDR + isr_d + RET_ADDR + isr2_d + RET_ADDR + STACK_MARGIN
     isr_chain = (*isr_chain, "+ISR", *isr2_chain)

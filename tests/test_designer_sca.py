@@ -92,3 +92,20 @@ def test_method_b_never_selects_a_damaged_esa():
     assert r.details["relaxed_gamma"][0] == pytest.approx(0.0, abs=1e-7)
     assert 1 not in r.details["ranking"]
     assert r.synthesis.certified
+
+
+def test_direct_conic_subproblem_matches_the_cvxpy_statement():
+    cfg = chain_cfg(2)
+    model = build_model(cfg)
+    allowed = np.ones(2, dtype=bool)
+    rho, u_max = cfg.performance.rho, cfg.performance.u_max_N
+    start = synthesize(model, allowed, ALPHA, rho=rho, u_max=u_max)
+    common = {"weight": 0.01, "max_iter": 1, "tol": 1e-9, "rho": rho, "u_max": u_max}
+    direct = sca_relaxation(model, ALPHA, start, allowed, solver="CVXOPT", **common)
+    # the reference is CVXOPT through cvxpy: Clarabel stops short on this subproblem (measured
+    # 0.0103 against 0.00574 here, and L rising between SCA steps on a 3-ESA chain)
+    ref = sca_relaxation(model, ALPHA, start, allowed, solver="CVXPY-CVXOPT", **common)
+    assert direct.records[0].solver == "CVXOPT" and ref.records[0].solver == "CVXPY-CVXOPT"
+    assert len(direct.history) == len(ref.history) == 1
+    assert direct.history[0] == pytest.approx(ref.history[0], rel=1e-3)
+    assert np.allclose(direct.gamma, ref.gamma, atol=1e-3)

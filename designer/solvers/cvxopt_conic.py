@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from designer.solvers.base import LmiProblem, SolverResult
 
-__all__ = ["STATUS_MAP", "conic_blocks", "is_installed", "name", "solve"]
+__all__ = ["STATUS_MAP", "conic_blocks", "is_installed", "name", "solve", "to_cvxopt_sparse"]
 
 Array = NDArray[np.float64]
 
@@ -118,7 +118,7 @@ def conic_blocks(prob: LmiProblem) -> tuple[list[Array], list[Array], int, int]:
     return F, F0, nP, nY
 
 
-def _to_cvxopt_sparse(Fk: Array):  # type: ignore[no-untyped-def]
+def to_cvxopt_sparse(Fk: Array):  # type: ignore[no-untyped-def]
     """-vec(F_ki) as the columns of a cvxopt sparse matrix (column-major vec, symmetric)."""
     from cvxopt import spmatrix
 
@@ -145,7 +145,7 @@ def solve(prob: LmiProblem) -> SolverResult:
     t0 = time.perf_counter()
     F, F0, nP, nY = conic_blocks(prob)
     nvar = nP + nY + 1
-    Gs = [_to_cvxopt_sparse(Fk) for Fk in F]
+    Gs = [to_cvxopt_sparse(Fk) for Fk in F]
     hs = [matrix(np.ascontiguousarray(F0k)) for F0k in F0]
     c = np.zeros(nvar)
     c[-1] = -1.0

@@ -42,6 +42,7 @@ typedef struct {
 static reply_t replies[REPLY_QUEUE];
 static uint8_t n_replies;
 static void send_replies(void);
+static void enter_fault(uint16_t bit, uint16_t detail);
 
 static void queue_reply(uint8_t type, uint8_t a, uint16_t seq, uint8_t result, uint32_t token) {
     if (n_replies >= REPLY_QUEUE) {
@@ -176,12 +177,29 @@ static void snapshot_telemetry(void) {
     tel_pending = 1;
 }
 
+/* The period's gains into the SRAM buffer; a copy that does not read back as the flash
+ * table is the table fault (the product then gives u = 0). */
+static void load_gains(void) {
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+    if (!exo_control_load_period(&exo_app.ctl, hal_tables(), exo_app.rot.period)) {
+        enter_fault(EXO_FAULT_TABLE_CRC, exo_app.rot.period);
+    }
+#endif
+}
+
 void exo_app_background(void) {
     /* the snapshot took its seq during the tick: send it before anything numbered later */
     if (tel_pending) {
         tel_pending = 0;
         (void)finish_frame(tel_raw, EXO_TELEMETRY_LEN);
     }
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+    /* the rotation switched at the end of the tick: load the next table in idle time, so
+     * that the next step does not spend ~6 000 cycles copying it */
+    if (exo_app.ctl.k_loaded != (uint8_t)(exo_app.rot.period + 1u)) {
+        load_gains();
+    }
+#endif
     send_replies();
     send_fault_events();
 }
@@ -317,7 +335,8 @@ static void process_rx(void) {
         uint16_t id;
         uint8_t d[8], dlc;
         static uint8_t frame[EXO_CAN_RX_MAX];
-        hal_can_poll();
+        /* the controller is polled in idle time (SPI traffic); the tick only takes what the
+         * poll put in the RX ring */
         while (hal_can_read(&id, d, &dlc)) {
             uint8_t m = exo_can_receive(&exo_app.can, id, d, dlc, frame);
             if (m) {
@@ -393,6 +412,7 @@ void exo_app_boot(uint8_t reset_cause) {
     if (exo_app.table_crc != EXO_TABLES_CRC) {
         enter_fault(EXO_FAULT_TABLE_CRC, 0xFFFFu);
     }
+    load_gains();
     if (reset_cause & HAL_RESET_WATCHDOG) {
         enter_fault(EXO_FAULT_WATCHDOG_RESET, 0xFFFFu);
     }
@@ -425,7 +445,8 @@ void exo_app_tick(uint8_t ticks_elapsed) {
         hal_enable_write(1);
         for (uint8_t r = 0; r < EXO_NU; r++) {
             uint8_t rev;
-            uint16_t d = exo_force_to_duty(exo_app.ctl.u[r], T, &rev);
+            uint16_t d = exo_duty_inline(exo_app.ctl.duty_gain, exo_app.ctl.duty_offset,
+                                         exo_app.ctl.u[r], &rev);
             hal_pwm_write(r, d, rev);
         }
         exo_rotation_tick(&exo_app.rot, T);
@@ -444,5 +465,6 @@ void exo_app_tick(uint8_t ticks_elapsed) {
 }
 
 void exo_sensor_sample_isr(uint8_t sensor, uint16_t count) {
-    exo_sensor_sample(&exo_app.ctl, sensor, count);
+    /* inline on the static state: direct addresses, no second call (control.h) */
+    exo_sensor_sample_inline(&exo_app.ctl, sensor, count);
 }

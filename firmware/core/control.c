@@ -1,5 +1,7 @@
 #include "control.h"
 
+#include <string.h>
+
 void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T) {
     e->tsv = hal_flash_u16(&T->est[0]);
     e->a = hal_flash_u16(&T->est[1]);
@@ -13,34 +15,62 @@ int16_t exo_count_to_y(uint16_t count, int16_t zero) {
     return exo_clamp16(((int32_t)count << EXO_POS_SHIFT) - zero, INT16_MAX);
 }
 
-/* Inlined into the sensor loop: as a call it spends more on saving 18 registers than on
- * the arithmetic. */
-static EXO_ALWAYS_INLINE void estimator_update(const exo_estimator_t *e, int16_t *x,
-                                               int16_t *v, int16_t y, uint8_t valid) {
-    /* hal_mul_q16 = round(a * b / 2^16) with b < 2^16 fits int16; the sums saturate. */
-    int16_t p = exo_sat_add16(*x, hal_mul_q16(*v, e->tsv), e->pos_limit);
-    if (!valid) {
-        *x = p;
-        return;
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
+    c->k_loaded = 0;
+    if (period >= EXO_NP) {
+        return 0;
     }
-    /* |p| <= pos_limit < 2^15, so -p exists; an innovation of more than the window only
-     * happens with a sensor fault */
-    int16_t r = exo_sat_add16(y, (int16_t)-p, INT16_MAX);
-    *x = exo_sat_add16(p, hal_mul_q16(r, e->a), e->pos_limit);
-    *v = exo_sat_add16(*v, hal_mul_q16(r, e->b), e->vel_limit);
+    const uint16_t mask = hal_flash_u16(&T->mask[period]);
+    uint8_t n = 0;
+    for (uint8_t r = 0; r < EXO_NU; r++) {
+        if (mask & (1u << r)) {
+            if (n >= EXO_MAX_ACTIVE) {
+                return 0; /* more rows than codegen counted: a corrupted mask */
+            }
+            c->krow[n++] = r;
+        }
+    }
+    if (n & 1u) {
+        c->krow[n++] = EXO_NU; /* zero gains: the kernel's second row of the last pair */
+    }
+    c->k_rows = n;
+    c->k_shift = (uint8_t)hal_flash_i16(&T->K_shift[period]);
+    uint8_t ok = 1;
+    /* the rounding of exo_rshift_round, added once here instead of once a row per tick */
+    const uint32_t round = c->k_shift ? (uint32_t)1 << (c->k_shift - 1u) : 0u;
+    for (uint8_t b = 0; b < n; b++) {
+        const uint8_t r = c->krow[b];
+        /* groups of 4 rows, the last one of 2 if n is not a multiple of 4 */
+        const uint8_t g0 = (uint8_t)(b & ~3u), g = (uint8_t)(g0 + 4u <= n ? 4u : 2u);
+        const uint8_t start = g == 4u ? g0 : (uint8_t)(b & ~1u);
+        int16_t *dst = &c->kram[(uint16_t)start * EXO_NX + (uint8_t)(b - start)];
+        int32_t sum = 0;
+        for (uint8_t j = 0; j < EXO_NX; j++) {
+            dst[g * j] = r < EXO_NU ? hal_flash_i16(&T->K[period][r][j]) : 0;
+            sum += dst[g * j];
+        }
+        /* a second read: a copy that differs from the CRC-checked flash table is a fault */
+        for (uint8_t j = 0; j < EXO_NX && r < EXO_NU; j++) {
+            ok &= (uint8_t)(dst[g * j] == hal_flash_i16(&T->K[period][r][j]));
+        }
+        c->kbias[b] = 0u - (uint32_t)sum * 32768u + round;
+    }
+    if (ok) {
+        c->k_loaded = (uint8_t)(period + 1u);
+    }
+    return ok;
 }
+#endif
 
 void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
+#if defined(EXO_NUMBER_FORMAT_FLOAT)
     const uint16_t mask = hal_flash_u16(&T->mask[period]);
-#if !defined(EXO_NUMBER_FORMAT_FLOAT)
-    const uint8_t q = (uint8_t)hal_flash_i16(&T->K_shift[period]);
-#endif
     for (uint8_t r = 0; r < EXO_NU; r++) {
         if (!(mask & (1u << r))) {
             c->u[r] = 0;
             continue;
         }
-#if defined(EXO_NUMBER_FORMAT_FLOAT)
         const float *kr = &T->K[period][r][0];
         float f = 0.0f;
         for (uint8_t j = 0; j < EXO_NX; j++) {
@@ -53,18 +83,42 @@ void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
             f = -(float)EXO_FORCE_LIMIT;
         }
         c->u[r] = (int16_t)(f >= 0.0f ? f + 0.5f : f - 0.5f);
-#else
-        /* exo_design.h states the bound on this sum; it holds because every state is
-         * clamped to the limits it was computed from. */
-        int32_t acc = hal_flash_dot_i16(&T->K[period][r][0], c->x, EXO_NX);
-        c->u[r] = exo_clamp16(-exo_rshift_round(acc, q), EXO_FORCE_LIMIT);
-#endif
     }
+#else
+    for (uint8_t r = 0; r < EXO_NU; r++) {
+        c->u[r] = 0;
+    }
+    if (c->k_loaded != (uint8_t)(period + 1u) && !exo_control_load_period(c, T, period)) {
+        return; /* all zero; the app latches the table fault (exo_app_background) */
+    }
+    const uint8_t q = c->k_shift;
+    const uint8_t n = c->k_rows;
+    int32_t acc[4];
+    for (uint8_t b = 0; b < n;) {
+        /* exo_design.h states the bound on each row's sum; it holds because every state is
+         * clamped to the limits it was computed from.  The bias makes the kernel's sum of
+         * k * (x + 2^15) the exact sum of k * x, plus the rounding of the shift below. */
+        const uint8_t g = (uint8_t)(b + 4u <= n ? 4u : 2u);
+        memcpy(acc, &c->kbias[b], (size_t)g * sizeof acc[0]);
+        if (g == 4u) {
+            hal_dot4_i16(&c->kram[(uint16_t)b * EXO_NX], c->x, acc);
+        } else {
+            hal_dot2_i16(&c->kram[(uint16_t)b * EXO_NX], c->x, acc);
+        }
+        for (uint8_t h = 0; h < g; h++) {
+            const uint8_t r = c->krow[b + h];
+            if (r < EXO_NU) {
+                c->u[r] = exo_clamp16(-exo_rshift_floor(acc[h], q), EXO_FORCE_LIMIT);
+            }
+        }
+        b = (uint8_t)(b + g);
+    }
+#endif
 }
 
 void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int16_t y,
                           uint8_t valid) {
-    estimator_update(e, x, v, y, valid);
+    exo_estimator_update_inline(e, x, v, y, valid);
 }
 
 void exo_control_init(exo_control_t *c, const exo_tables_t *T) {
@@ -72,37 +126,17 @@ void exo_control_init(exo_control_t *c, const exo_tables_t *T) {
     c->adc_lo = hal_flash_u16(&T->adc_min);
     c->adc_hi = hal_flash_u16(&T->adc_max);
     c->adc_zero = hal_flash_i16(&T->adc_zero);
+    c->duty_gain = (uint16_t)hal_flash_i32(&T->duty_gain);
+    c->duty_offset = (uint32_t)hal_flash_i32(&T->duty_offset);
 }
 
 void exo_sensor_sample(exo_control_t *c, uint8_t i, uint16_t count) {
-    if (i >= EXO_NMASS) {
-        return;
-    }
-    if (i == 0) {
-        c->n_bad = 0;
-        c->first_bad = 0xFFFFu;
-    }
-    uint8_t valid = (uint8_t)(count >= c->adc_lo && count <= c->adc_hi);
-    if (!valid && c->n_bad++ == 0) {
-        c->first_bad = i;
-    }
-    /* modulo 2^16: exact for every count inside the window (codegen sized POS_SHIFT so),
-     * and y is not used for the others */
-    int16_t y = (int16_t)(uint16_t)((uint16_t)(count << EXO_POS_SHIFT) - (uint16_t)c->adc_zero);
-    if (!c->primed) {
-        c->x[i] = valid ? y : 0;
-        c->x[EXO_NMASS + i] = 0;
-    } else {
-        estimator_update(&c->e, &c->x[i], &c->x[EXO_NMASS + i], y, valid);
-    }
-    if (i == EXO_NMASS - 1u) {
-        c->primed = 1;
-    }
+    exo_sensor_sample_inline(c, i, count);
 }
 
 void exo_sensor_predict_all(exo_control_t *c) {
     for (uint8_t i = 0; i < EXO_NMASS; i++) {
-        estimator_update(&c->e, &c->x[i], &c->x[EXO_NMASS + i], 0, 0);
+        exo_estimator_update_inline(&c->e, &c->x[i], &c->x[EXO_NMASS + i], 0, 0);
     }
 }
 
@@ -114,22 +148,6 @@ uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period
 }
 
 uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse) {
-    *reverse = (uint8_t)(u < 0);
-    if (u == 0) {
-        return 0; /* no offset for a zero command: the bridge really is off */
-    }
-    uint16_t mag = u < 0 ? (uint16_t)(-(int32_t)u) : (uint16_t)u;
-    if (mag > EXO_FORCE_LIMIT) {
-        mag = EXO_FORCE_LIMIT;
-    }
-    /* codegen: duty_gain < 2^16 and FORCE_LIMIT * duty_gain + duty_offset < 2^32 */
-    uint32_t d = (uint32_t)mag * (uint16_t)hal_flash_i32(&T->duty_gain) +
-                 (uint32_t)hal_flash_i32(&T->duty_offset);
-#if EXO_DUTY_SHIFT >= 16
-    /* the high word first: avr-gcc shifts a uint32 by 20 with a 20-pass loop */
-    uint16_t duty = (uint16_t)((uint16_t)(d >> 16) >> (EXO_DUTY_SHIFT - 16));
-#else
-    uint16_t duty = (uint16_t)(d >> EXO_DUTY_SHIFT);
-#endif
-    return duty > EXO_PWM_TOP ? (uint16_t)EXO_PWM_TOP : duty;
+    return exo_duty_inline((uint16_t)hal_flash_i32(&T->duty_gain),
+                           (uint32_t)hal_flash_i32(&T->duty_offset), u, reverse);
 }

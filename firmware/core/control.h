@@ -13,6 +13,12 @@ typedef struct {
     int16_t pos_limit, vel_limit;
 } exo_estimator_t;
 
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+/* Rows of the SRAM gain buffer: the most ESAs any period drives, rounded up to a pair (the
+ * kernels compute 4 or 2 rows per pass over x_hat; an odd row is paired with a zero row). */
+#define EXO_KRAM_ROWS ((EXO_MAX_ACTIVE + 1u) & ~1u)
+#endif
+
 typedef struct {
     int16_t x[EXO_NX]; /* x_hat: EXO_NMASS positions, then EXO_NMASS velocities */
     int16_t u[EXO_NU]; /* force per ESA after saturation (0 for inactive ESAs) */
@@ -22,6 +28,20 @@ typedef struct {
     exo_estimator_t e; /* constants, loaded from the tables at boot */
     uint16_t adc_lo, adc_hi;
     int16_t adc_zero;
+    uint16_t duty_gain;   /* the force -> duty map, from flash at init (exo_duty_inline) */
+    uint32_t duty_offset;
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+    /* The loaded period's active gain rows, copied from flash (exo_control_load_period):
+     * SRAM loads cost 2 cycles a byte against LPM's 3, and the rows of a group of 4 (the
+     * last group 2) are interleaved (k[r0][0], k[r1][0], .., k[r0][1], ..) so that the
+     * kernel reads each x_j once per group. */
+    int16_t kram[EXO_KRAM_ROWS * EXO_NX];
+    uint32_t kbias[EXO_KRAM_ROWS]; /* -2^15 sum_j k[row][j] + rounding, mod 2^32 (hal_dot4_i16) */
+    uint8_t krow[EXO_KRAM_ROWS];   /* the ESA of each buffer row; EXO_NU for a padding row */
+    uint8_t k_rows;                /* buffer rows in use (even) */
+    uint8_t k_shift;               /* K_shift of the loaded period */
+    uint8_t k_loaded;              /* loaded period + 1; 0: none (a zeroed struct) */
+#endif
 } exo_control_t;
 
 void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T);
@@ -58,6 +78,20 @@ static EXO_ALWAYS_INLINE int32_t exo_rshift_round(int32_t v, uint8_t q) {
     return v >> q;
 }
 
+/* v >> q, arithmetic (floor): exo_rshift_round without its rounding term, for sums that
+ * already include it.  Whole bytes first, as there. */
+static EXO_ALWAYS_INLINE int32_t exo_rshift_floor(int32_t v, uint8_t q) {
+    if (q >= 16u) {
+        v >>= 16;
+        q = (uint8_t)(q - 16u);
+    }
+    if (q >= 8u) {
+        v >>= 8;
+        q = (uint8_t)(q - 8u);
+    }
+    return v >> q;
+}
+
 /* a + b clamped to [-lim, lim], in 16-bit arithmetic (int32 costs twice the instructions
  * on the AVR).  Same result as clamping the exact sum: an overflowed sum is beyond lim on
  * the side of its operands.  (gcc converts out-of-range unsigned to signed modulo 2^16.) */
@@ -71,6 +105,52 @@ static EXO_ALWAYS_INLINE int16_t exo_sat_add16(int16_t a, int16_t b, int16_t lim
 
 static EXO_ALWAYS_INLINE int16_t exo_clamp16(int32_t v, int16_t lim) {
     return v > lim ? lim : (v < -lim ? (int16_t)-lim : (int16_t)v);
+}
+
+/* The bodies of exo_estimator_update and exo_sensor_sample, inline so that the back end's
+ * interrupt handler (through app.c's exo_sensor_sample_isr) runs them on the one static
+ * exo_control_t with direct addressing: as calls on a pointer they spent more on saving
+ * registers and computing addresses than on the arithmetic (~400 cycles a sensor). */
+static EXO_ALWAYS_INLINE void exo_estimator_update_inline(const exo_estimator_t *e, int16_t *x,
+                                               int16_t *v, int16_t y, uint8_t valid) {
+    /* hal_mul_q16 = round(a * b / 2^16) with b < 2^16 fits int16; the sums saturate. */
+    int16_t p = exo_sat_add16(*x, hal_mul_q16(*v, e->tsv), e->pos_limit);
+    if (!valid) {
+        *x = p;
+        return;
+    }
+    /* |p| <= pos_limit < 2^15, so -p exists; an innovation of more than the window only
+     * happens with a sensor fault */
+    int16_t r = exo_sat_add16(y, (int16_t)-p, INT16_MAX);
+    *x = exo_sat_add16(p, hal_mul_q16(r, e->a), e->pos_limit);
+    *v = exo_sat_add16(*v, hal_mul_q16(r, e->b), e->vel_limit);
+}
+
+static EXO_ALWAYS_INLINE void exo_sensor_sample_inline(exo_control_t *c, uint8_t i,
+                                                      uint16_t count) {
+    if (i >= EXO_NMASS) {
+        return;
+    }
+    if (i == 0) {
+        c->n_bad = 0;
+        c->first_bad = 0xFFFFu;
+    }
+    uint8_t valid = (uint8_t)(count >= c->adc_lo && count <= c->adc_hi);
+    if (!valid && c->n_bad++ == 0) {
+        c->first_bad = i;
+    }
+    /* modulo 2^16: exact for every count inside the window (codegen sized POS_SHIFT so),
+     * and y is not used for the others */
+    int16_t y = (int16_t)(uint16_t)((uint16_t)(count << EXO_POS_SHIFT) - (uint16_t)c->adc_zero);
+    if (!c->primed) {
+        c->x[i] = valid ? y : 0;
+        c->x[EXO_NMASS + i] = 0;
+    } else {
+        exo_estimator_update_inline(&c->e, &c->x[i], &c->x[EXO_NMASS + i], y, valid);
+    }
+    if (i == EXO_NMASS - 1u) {
+        c->primed = 1;
+    }
 }
 
 /* Load the estimator constants and the ADC calibration (at boot, after the CRC check). */
@@ -90,9 +170,40 @@ void exo_sensor_predict_all(exo_control_t *c);
 uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
                          uint16_t *first_bad);
 
+/* Copy period's active gain rows from flash into the SRAM buffer and read them back
+ * against flash; returns 0 (buffer marked unloaded) on a mismatch or a bad period.  About
+ * 6 000 cycles for 8 x 32 gains: the back end calls it at boot and in idle time after a
+ * period switch (exo_app_background), so the tick finds the table loaded. */
+uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t period);
+
 /* u = -K^period x_hat on the active rows of `period`, saturated at +-EXO_FORCE_LIMIT; the
- * inactive rows get 0. */
+ * inactive rows get 0.  Fixed point: loads the period first if it is not the one in the
+ * SRAM buffer (a commanded switch inside the tick; the scheduled ones are preloaded). */
 void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period);
+
+/* Force (LSB) -> PWM duty 0..EXO_PWM_TOP and direction (1 = reverse, negative force), with
+ * the map's constants (exo_design.h: duty_gain < 2^16, FORCE_LIMIT * duty_gain + duty_offset
+ * < 2^32).  Inline, with the constants cached in exo_control_t by the tick: 8 calls with two
+ * flash reads each cost ~130 cycles a channel. */
+static EXO_ALWAYS_INLINE uint16_t exo_duty_inline(uint16_t gain, uint32_t offset, int16_t u,
+                                                  uint8_t *reverse) {
+    *reverse = (uint8_t)(u < 0);
+    if (u == 0) {
+        return 0; /* no offset for a zero command: the bridge really is off */
+    }
+    uint16_t mag = u < 0 ? (uint16_t)(-(int32_t)u) : (uint16_t)u;
+    if (mag > EXO_FORCE_LIMIT) {
+        mag = EXO_FORCE_LIMIT;
+    }
+    uint32_t d = (uint32_t)mag * gain + offset;
+#if EXO_DUTY_SHIFT >= 16
+    /* the high word first: avr-gcc shifts a uint32 by 20 with a 20-pass loop */
+    uint16_t duty = (uint16_t)((uint16_t)(d >> 16) >> (EXO_DUTY_SHIFT - 16));
+#else
+    uint16_t duty = (uint16_t)(d >> EXO_DUTY_SHIFT);
+#endif
+    return duty > EXO_PWM_TOP ? (uint16_t)EXO_PWM_TOP : duty;
+}
 
 /* Force (LSB) -> PWM duty 0..EXO_PWM_TOP and direction (1 = reverse, negative force). */
 uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse);

@@ -50,9 +50,17 @@ static uint8_t rx_head, rx_tail;
 static inline void cs_low(void) { PORTB &= (uint8_t)~_BV(PB0); }
 static inline void cs_high(void) { PORTB |= _BV(PB0); }
 
+static uint8_t spi_dead; /* a transfer never completed: leave the bus alone */
+
+/* One byte each way; bounded, so that a broken SPI can never hang the control loop (a byte
+ * takes 16 cycles at 8 MHz; the bound is ~10x that). */
 static uint8_t spi(uint8_t b) {
     SPDR = b;
-    while (!(SPSR & _BV(SPIF))) {
+    for (uint8_t n = 0; !(SPSR & _BV(SPIF)); n++) {
+        if (n == 40u) {
+            spi_dead = 1;
+            return 0;
+        }
     }
     return SPDR;
 }
@@ -67,6 +75,7 @@ static void reg_write(uint8_t reg, uint8_t v) {
 
 void hal_avr_can_init(void);
 void hal_avr_can_init(void) {
+    spi_dead = 0;
     DDRB |= _BV(PB0) | _BV(PB1) | _BV(PB2); /* SS (as CS), SCK, MOSI out; MISO in */
     cs_high();
     SPCR = _BV(SPE) | _BV(MSTR); /* mode 0,0 */
@@ -138,6 +147,9 @@ static void read_rx(uint8_t cmd) {
 }
 
 void hal_can_poll(void) {
+    if (spi_dead) {
+        return;
+    }
     cs_low();
     spi(CMD_READ_STATUS);
     uint8_t st = spi(0);

@@ -56,6 +56,180 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     return acc;
 }
 
+/* The gain product's kernels: for h < G (G = 2, 4):
+ * acc[h] += sum_j k[G j + h] * (x[j] + 2^15) modulo 2^32, j < EXO_NX, k the G rows
+ * interleaved in SRAM (the loop over j is unrolled by the assembler).  The portable
+ * reference in the SIL back end computes the same bits.  Why this shape, 24 cycles a term +
+ * 5 per state per group (vs 35 a term for hal_flash_dot_i16):
+ * - SRAM gains (the core copies the period's rows): LD is 2 cycles, LPM 3;
+ * - x_j is loaded (and offset) once for the G rows;
+ * - x + 2^15 is unsigned, so kl * x'l and kl * x'h are plain MULs, and only kh * x'l needs
+ *   the sign correction (SBC) of a signed product added in the middle of the accumulator;
+ * - kh * x'h (signed, bits 16-31) and kl * x'l (unsigned, bits 0-15) do not overlap: they
+ *   are added as one 32-bit word (MOVW + 4 adds instead of 2 + 4);
+ * - no loop counter, no branch: the body is repeated n times (.rept), 2.4 KB of flash.
+ * The caller's starting value -2^15 * sum_j k[G j + h] cancels the offset exactly.
+ * G = 4 keeps 16 accumulator bytes in registers (29 of the 30 allocatable ones), which is
+ * why the functions are out of line: the caller's values are saved once, around it. */
+#define HAL_DOT2_STATE \
+    "ld %A[xv], X+\n\t" \
+    "ld %B[xv], X+\n\t" \
+    "subi %B[xv], 0x80\n\t" /* x + 2^15 */ \
+    "ld %A[kv], Z+\n\t" \
+    "ld %B[kv], Z+\n\t" \
+    "mul %A[kv], %A[xv]\n\t" \
+    "movw %A[t], r0\n\t" \
+    "mulsu %B[kv], %B[xv]\n\t" \
+    "add %A[a0], %A[t]\n\t" \
+    "adc %B[a0], %B[t]\n\t" \
+    "adc %C[a0], r0\n\t" \
+    "adc %D[a0], r1\n\t" \
+    "mulsu %B[kv], %A[xv]\n\t" \
+    "sbc %D[a0], %[z]\n\t" \
+    "add %B[a0], r0\n\t" \
+    "adc %C[a0], r1\n\t" \
+    "adc %D[a0], %[z]\n\t" \
+    "mul %A[kv], %B[xv]\n\t" \
+    "add %B[a0], r0\n\t" \
+    "adc %C[a0], r1\n\t" \
+    "adc %D[a0], %[z]\n\t" \
+    "ld %A[kv], Z+\n\t" \
+    "ld %B[kv], Z+\n\t" \
+    "mul %A[kv], %A[xv]\n\t" \
+    "movw %A[t], r0\n\t" \
+    "mulsu %B[kv], %B[xv]\n\t" \
+    "add %A[a1], %A[t]\n\t" \
+    "adc %B[a1], %B[t]\n\t" \
+    "adc %C[a1], r0\n\t" \
+    "adc %D[a1], r1\n\t" \
+    "mulsu %B[kv], %A[xv]\n\t" \
+    "sbc %D[a1], %[z]\n\t" \
+    "add %B[a1], r0\n\t" \
+    "adc %C[a1], r1\n\t" \
+    "adc %D[a1], %[z]\n\t" \
+    "mul %A[kv], %B[xv]\n\t" \
+    "add %B[a1], r0\n\t" \
+    "adc %C[a1], r1\n\t" \
+    "adc %D[a1], %[z]\n\t"
+#define HAL_DOT4_STATE \
+    "ld %A[xv], X+\n\t" \
+    "ld %B[xv], X+\n\t" \
+    "subi %B[xv], 0x80\n\t" /* x + 2^15 */ \
+    "ld %A[kv], Z+\n\t" \
+    "ld %B[kv], Z+\n\t" \
+    "mul %A[kv], %A[xv]\n\t" \
+    "movw %A[t], r0\n\t" \
+    "mulsu %B[kv], %B[xv]\n\t" \
+    "add %A[a0], %A[t]\n\t" \
+    "adc %B[a0], %B[t]\n\t" \
+    "adc %C[a0], r0\n\t" \
+    "adc %D[a0], r1\n\t" \
+    "mulsu %B[kv], %A[xv]\n\t" \
+    "sbc %D[a0], %[z]\n\t" \
+    "add %B[a0], r0\n\t" \
+    "adc %C[a0], r1\n\t" \
+    "adc %D[a0], %[z]\n\t" \
+    "mul %A[kv], %B[xv]\n\t" \
+    "add %B[a0], r0\n\t" \
+    "adc %C[a0], r1\n\t" \
+    "adc %D[a0], %[z]\n\t" \
+    "ld %A[kv], Z+\n\t" \
+    "ld %B[kv], Z+\n\t" \
+    "mul %A[kv], %A[xv]\n\t" \
+    "movw %A[t], r0\n\t" \
+    "mulsu %B[kv], %B[xv]\n\t" \
+    "add %A[a1], %A[t]\n\t" \
+    "adc %B[a1], %B[t]\n\t" \
+    "adc %C[a1], r0\n\t" \
+    "adc %D[a1], r1\n\t" \
+    "mulsu %B[kv], %A[xv]\n\t" \
+    "sbc %D[a1], %[z]\n\t" \
+    "add %B[a1], r0\n\t" \
+    "adc %C[a1], r1\n\t" \
+    "adc %D[a1], %[z]\n\t" \
+    "mul %A[kv], %B[xv]\n\t" \
+    "add %B[a1], r0\n\t" \
+    "adc %C[a1], r1\n\t" \
+    "adc %D[a1], %[z]\n\t" \
+    "ld %A[kv], Z+\n\t" \
+    "ld %B[kv], Z+\n\t" \
+    "mul %A[kv], %A[xv]\n\t" \
+    "movw %A[t], r0\n\t" \
+    "mulsu %B[kv], %B[xv]\n\t" \
+    "add %A[a2], %A[t]\n\t" \
+    "adc %B[a2], %B[t]\n\t" \
+    "adc %C[a2], r0\n\t" \
+    "adc %D[a2], r1\n\t" \
+    "mulsu %B[kv], %A[xv]\n\t" \
+    "sbc %D[a2], %[z]\n\t" \
+    "add %B[a2], r0\n\t" \
+    "adc %C[a2], r1\n\t" \
+    "adc %D[a2], %[z]\n\t" \
+    "mul %A[kv], %B[xv]\n\t" \
+    "add %B[a2], r0\n\t" \
+    "adc %C[a2], r1\n\t" \
+    "adc %D[a2], %[z]\n\t" \
+    "ld %A[kv], Z+\n\t" \
+    "ld %B[kv], Z+\n\t" \
+    "mul %A[kv], %A[xv]\n\t" \
+    "movw %A[t], r0\n\t" \
+    "mulsu %B[kv], %B[xv]\n\t" \
+    "add %A[a3], %A[t]\n\t" \
+    "adc %B[a3], %B[t]\n\t" \
+    "adc %C[a3], r0\n\t" \
+    "adc %D[a3], r1\n\t" \
+    "mulsu %B[kv], %A[xv]\n\t" \
+    "sbc %D[a3], %[z]\n\t" \
+    "add %B[a3], r0\n\t" \
+    "adc %C[a3], r1\n\t" \
+    "adc %D[a3], %[z]\n\t" \
+    "mul %A[kv], %B[xv]\n\t" \
+    "add %B[a3], r0\n\t" \
+    "adc %C[a3], r1\n\t" \
+    "adc %D[a3], %[z]\n\t"
+
+static __attribute__((noinline, unused)) void hal_dot2_i16(const int16_t *k, const int16_t *x,
+                                                           int32_t *acc) {
+    int32_t a0 = acc[0], a1 = acc[1];
+    int16_t kv, xv, t;
+    uint8_t z;
+    __asm__ __volatile__(
+        "clr %[z]\n\t"
+        ".rept %[n]\n\t"
+        HAL_DOT2_STATE
+        ".endr\n\t"
+        "clr __zero_reg__\n\t"
+        : [a0] "+r"(a0), [a1] "+r"(a1), [kv] "=&a"(kv), [xv] "=&a"(xv), [t] "=&r"(t),
+          [z] "=&r"(z), "+z"(k), "+x"(x)
+        : [n] "i"(EXO_NX)
+        : "memory");
+    acc[0] = a0;
+    acc[1] = a1;
+}
+
+static __attribute__((noinline, unused)) void hal_dot4_i16(const int16_t *k, const int16_t *x,
+                                                           int32_t *acc) {
+    int32_t a0 = acc[0], a1 = acc[1], a2 = acc[2], a3 = acc[3];
+    int16_t kv, xv, t;
+    uint8_t z;
+    __asm__ __volatile__(
+        "clr %[z]\n\t"
+        ".rept %[n]\n\t"
+        HAL_DOT4_STATE
+        ".endr\n\t"
+        "clr __zero_reg__\n\t"
+        : [a0] "+r"(a0), [a1] "+r"(a1), [a2] "+r"(a2), [a3] "+r"(a3), [kv] "=&a"(kv),
+          [xv] "=&a"(xv), [t] "=&r"(t), [z] "=&r"(z), "+z"(k), "+x"(x)
+        : [n] "i"(EXO_NX)
+        : "memory");
+    acc[0] = a0;
+    acc[1] = a1;
+    acc[2] = a2;
+    acc[3] = a3;
+}
+#undef HAL_DOT2_STATE
+#undef HAL_DOT4_STATE
+
 /* round(a * b / 2^16) for a signed, b unsigned: the estimator's rescaling.  avr-gcc calls
  * __usmulhisi3 and shifts a 32-bit value (~45 cycles); this is 4 multiplies, 21 cycles. */
 static inline int16_t hal_mul_q16(int16_t a, uint16_t b) {
