@@ -12,19 +12,24 @@ simulation's speed in simulated cycles per wall (and CPU) second.
 Lower bound of the step
 -----------------------
 The step's arithmetic is the gain product, ``n_active x n_x`` multiply-accumulates of a
-16-bit gain by a 16-bit state into 32 bits, plus the alpha-beta estimator, 3 such products
-per sensor (Ts v, alpha r, beta r).  On the ATmega2560 a signed 16x16->32 product takes four
-hardware multiplies (MUL, 2 x MULSU, MULS), 2 cycles each:
+16-bit gain by a 16-bit state into 32 bits (the alpha-beta estimator, 3 such products per
+sensor, runs before the tick, in the main loop's idle time once the ADC interrupt has
+delivered the counts).  On the ATmega2560 a 16x16->32 product takes four hardware
+multiplies (MUL, MULSU), 2 cycles each:
 
 * floor: MACs x 8 cycles, the multiplies alone (operands already in registers, additions
   free) -- no implementation can be faster;
-* practical: MACs x 30 cycles: the 8 of the multiplies, ~12 single-cycle ADD/ADC/SBC to
-  fold the four partial products into a 32-bit accumulator (as in Atmel's AVR201
-  ``mac16x16_32``), 6 for the gain's two bytes from flash (LPM, 3 cycles each), 4 for the
-  state's two bytes from SRAM (LD, 2 cycles each).
+* kernel: MACs x 24 cycles + 5 cycles per state and group of 4 (or 2) rows, what the
+  firmware's ``hal_dot4_i16``/``hal_dot2_i16`` execute: the 8 of the multiplies, 1 MOVW + 11
+  single-cycle ADD/ADC/SBC (the non-overlapping kl*xl and kh*xh added as one 32-bit word,
+  x offset by 2^15 so that only one cross product needs a sign correction), 4 for the
+  gain's two bytes from SRAM (LD, 2 cycles each), and per state 4 for x_j (LD) + 1 for the
+  offset, shared by the group; no loop overhead (unrolled).  About 11 adds is the least
+  that folds four 16-bit partial products into a 32-bit sum, so ~23 cycles a MAC is the
+  practical limit of any 16x16->32 fixed-point product on this core.
 
 The 8000-cycle budget (DESIGN.md) therefore leaves ``8000 / MACs`` cycles per MAC for
-everything, the ADC reads, the PWM update and the telemetry included.
+everything, the PWM update and the telemetry snapshot included.
 """
 
 from __future__ import annotations
@@ -41,7 +46,15 @@ from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary  # noqa: E402
 from hil.pil.run import PilOptions, run_pil  # noqa: E402
 
 FLOOR_CYCLES_PER_MAC = 8
-PRACTICAL_CYCLES_PER_MAC = 30
+KERNEL_CYCLES_PER_MAC = 24
+KERNEL_CYCLES_PER_STATE_AND_GROUP = 5
+
+
+def kernel_cycles(n_active: int, n_x: int) -> int:
+    """Cycles of the firmware's gain kernels alone: groups of 4 rows, the last of 2."""
+    rows = n_active + (n_active & 1)
+    groups = rows // 4 + (rows % 4 != 0)
+    return rows * n_x * KERNEL_CYCLES_PER_MAC + groups * n_x * KERNEL_CYCLES_PER_STATE_AND_GROUP
 VECTOR_NAMES = {17: "TIMER1_COMPA (tick)", 18: "TIMER1_COMPB", 25: "USART0_RX",
                 26: "USART0_UDRE", 27: "USART0_TX", 29: "ADC"}
 
@@ -64,7 +77,8 @@ def main() -> int:
     d, rep = res.design, res.harness
     tm = timing_summary(rep, d.control_rate_hz)
     n_active = max(int(g.sum()) for g in d.gammas)
-    macs = n_active * d.n_x + 3 * d.n_mass
+    macs = n_active * d.n_x
+    kernel = kernel_cycles(n_active, d.n_x)
     period = rep["f_cpu"] / d.control_rate_hz
     s = tm["step_cycles"]
     print(f"design {design} ({d.n_x} states, {d.n_u} ESAs, {n_active} active), "
@@ -78,12 +92,13 @@ def main() -> int:
     load = tm["cpu_load_at_rate"]
     print(f"CPU load at {d.control_rate_hz} Hz: mean {100 * load['mean']:.1f} %, median "
           f"{100 * load['median']:.1f} %, worst {100 * load['max']:.1f} % (budget 25 %)")
-    print(f"lower bound: {macs} MACs ({n_active} x {d.n_x} gain + 3 x {d.n_mass} estimator): "
-          f"floor {macs * FLOOR_CYCLES_PER_MAC} cycles ({FLOOR_CYCLES_PER_MAC}/MAC), practical "
-          f"{macs * PRACTICAL_CYCLES_PER_MAC} cycles ({PRACTICAL_CYCLES_PER_MAC}/MAC); measured "
-          f"median is {s['median'] / (macs * FLOOR_CYCLES_PER_MAC):.1f}x the floor, "
-          f"{s['median'] / macs:.1f} cycles per MAC all told; the budget allows "
-          f"{STEP_BUDGET_CYCLES / macs:.1f}")
+    print(f"lower bound: {macs} MACs ({n_active} x {d.n_x} gain): floor "
+          f"{macs * FLOOR_CYCLES_PER_MAC} cycles ({FLOOR_CYCLES_PER_MAC}/MAC), the firmware's "
+          f"kernel {kernel} cycles ({KERNEL_CYCLES_PER_MAC}/MAC + "
+          f"{KERNEL_CYCLES_PER_STATE_AND_GROUP}/state/group); measured median is "
+          f"{s['median'] / (macs * FLOOR_CYCLES_PER_MAC):.1f}x the floor, "
+          f"{s['median'] / macs:.1f} cycles per MAC all told, {s['median'] - kernel} cycles "
+          f"beside the kernel; the budget allows {STEP_BUDGET_CYCLES / macs:.1f} per MAC")
     a = tm["actuation_latency_cycles"]
     print(f"tick -> last PWM compare write: min {a['min']}  median {a['median']}  max {a['max']} "
           "cycles")

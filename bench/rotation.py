@@ -55,7 +55,7 @@ def exhaustive(cfg) -> tuple[float, list[list[int]], float, int]:
         c = sum(cands[s].cost for s in picks)
         if c < best and schedule_feasible(cands, list(picks), cfg):
             best, arg = c, picks
-    sel = [[i + 1 for i in np.flatnonzero(cands[s].gamma)] for s in arg] if arg else []
+    sel = [[int(i) + 1 for i in np.flatnonzero(cands[s].gamma)] for s in arg] if arg else []
     return best, sel, time.perf_counter() - t0, count
 
 
@@ -66,7 +66,7 @@ def main() -> None:
     t0 = time.perf_counter()
     ours = design_rotation(build_model(cfg), cfg)
     our_t = time.perf_counter() - t0
-    our_sel = [[i + 1 for i in np.flatnonzero(s.inputs)] for s in ours.syntheses]
+    our_sel = [[int(i) + 1 for i in np.flatnonzero(s.inputs)] for s in ours.syntheses]
     print(f"{'':24}{'exhaustive':>14}{'ours':>14}")
     print(f"{'schedules examined':24}{count:>14}{len(ours.candidates):>14}  (ours: selections)")
     print(f"{'cost (sum mu + w|S|)':24}{ex_cost:>14.6f}{ours.lower:>14.6f}  (ours: proven optimum "
@@ -83,7 +83,7 @@ def main() -> None:
     t0 = time.perf_counter()
     res = design_rotation(build_model(cfg), cfg, progress=lambda m: print("  " + m))
     wall = time.perf_counter() - t0
-    sel = [[i + 1 for i in np.flatnonzero(s.inputs)] for s in res.syntheses]
+    sel = [[int(i) + 1 for i in np.flatnonzero(s.inputs)] for s in res.syntheses]
     print(f"schedule {sel}, mu per period {[round(s.mu, 4) for s in res.syntheses]}")
     print(f"cost {res.cost:.6f}, lower bound {res.lower:.6f}, gap {res.gap:.2e}, "
           f"proven {res.proven}, {res.sdps} SDPs, {len(res.candidates)} selections generated")

@@ -43,7 +43,7 @@ PAPER = {  # Table I: alpha, mu, sum Gamma, Delta t (s), Gamma (1-based ESAs)
 
 
 def _esas(gamma: Any) -> list[int]:
-    return [i + 1 for i in np.flatnonzero(np.asarray(gamma).astype(bool))]
+    return [int(i) + 1 for i in np.flatnonzero(np.asarray(gamma).astype(bool))]
 
 
 def _with(cfg: Config, **design: Any) -> Config:
@@ -137,8 +137,9 @@ def bigm_relaxation(model: Model, alpha: float, *, k: int | None, mu1: float | N
     dec = cp.bmat([[M, Bd], [Bd.T, -alpha * mu0 * np.eye(m)]])
     G = C @ P - D @ Xi
     out = cp.bmat([[-m1 * P, G.T], [G, -np.eye(C.shape[0])]])
+    gam_rows = cp.reshape(gam, (m, 1), order="F") @ np.ones((1, n))
     cons = [0.5 * (dec + dec.T) << 0, 0.5 * (out + out.T) << 0, P >> eps * np.eye(n),
-            gam >= 0, gam <= 1, cp.abs(Xi) <= big_m * cp.reshape(gam, (m, 1)) @ np.ones((1, n))]
+            gam >= 0, gam <= 1, cp.abs(Xi) <= big_m * gam_rows]
     if k is not None:
         cons.append(cp.sum(gam) == k)
         obj = cp.Minimize(mu0)

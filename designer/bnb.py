@@ -35,8 +35,10 @@ not used there (the node bound above is, everywhere).  This bound is both strong
 than the paper's Big-M relaxation (eq. bilin-equiv-bigM with Gamma in [0, 1]): the Big-M
 relaxation lets a fractional Gamma_i scale the product Gamma Y within M, which the notes found
 uninformative (every Gamma_i equal), and it is one larger SDP per node; the bound here is an
-SDP of the plain size whose value is attained by an actual controller (bench/table1.py
-measures both).
+SDP of the plain size whose value is attained by an actual controller.  Measured by
+bench/table1.py on the default chain at alpha = 0.1: the Big-M root relaxation of Scenario C
+(mu0 = 1, mu1 = 0.4, M = 1e3) gives min sum Gamma = 6.6e-11 with every Gamma_i = 0, i.e. no
+bound at all, because a fractional Gamma both shrinks the disturbance Bu Gamma and lets Xi act.
 
 Bounds are used with a relative safety margin ``REL_TOL`` below the solver's value, so "gap 0"
 means: proven to the SDP solver's tolerance.
@@ -70,12 +72,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from designer.certificate import certify
+from designer.bnb_oracle import (
+    REL_TOL,
+    Evaluation,
+    Evaluator,
+    mask_of,
+    mask_to_gamma,
+    sdp_evaluator,
+)
 from designer.config import Config
 from designer.exceptions import ExoUserError, InfeasibleDesign
-from designer.lmi import MethodResult, SolveRecord, Synthesis, _scaled_problem, _unscale, solve_mu
+from designer.lmi import MethodResult
 from designer.model import Model, is_stabilisable
-from designer.solvers import LmiProblem, SolverResult
 from designer.symmetry import SymmetryGroup, element_orbits, network_symmetry_group
 
 __all__ = [
@@ -90,56 +98,13 @@ __all__ = [
     "sdp_evaluator",
 ]
 
-# Relative margin under a solver's optimum when it is used as a lower bound (CVXOPT's
-# relative gap is 1e-6; this keeps every bound below the true SDP optimum).
-REL_TOL = 1e-5
 DEFAULT_ALPHA = 0.1  # the paper's Scenario C
 
 Progress = Callable[[str], None]
 
 
-def mask_of(gamma: Any) -> int:
-    """Bit mask (bit i = ESA i+1) of a 0/1 vector."""
-    out = 0
-    for i, v in enumerate(np.asarray(gamma).astype(bool).tolist()):
-        if v:
-            out |= 1 << i
-    return out
-
-
-def mask_to_gamma(mask: int, n: int) -> NDArray[np.bool_]:
-    """0/1 vector of length n of a bit mask."""
-    return np.array([(mask >> i) & 1 for i in range(n)], dtype=bool)
-
-
 def _esas(mask: int) -> list[int]:
     return [i + 1 for i in range(mask.bit_length()) if (mask >> i) & 1]
-
-
-@dataclass
-class Evaluation:
-    """One SDP of the search: g(inputs, disturbed).
-
-    ``mu`` is the certified value (inf when nothing could be certified), an upper bound on
-    g attained by ``synthesis``; ``lower`` is a valid lower bound on g (0 when unknown);
-    ``z`` the normalised dual charges of every ESA's disturbance channel (see the module
-    text, item 4), or None; ``solver_calls`` how many solver runs it took (a retry with
-    another solver when the first left no usable dual or no certified point).
-    """
-
-    inputs: int
-    disturbed: int
-    mu: float
-    lower: float
-    certified: bool
-    z: NDArray[np.float64] | None = None
-    synthesis: Any = None
-    solver_calls: int = 1
-
-
-# evaluate(inputs, disturbed, bound): ``bound`` says the value serves as a node bound (then
-# the dual charges are worth their cost); leaves ask for the certified value only.
-Evaluator = Callable[[int, int, bool], Evaluation]
 
 
 @dataclass
@@ -600,240 +565,6 @@ class SelectionSearch:
                 below = max(below, r.best.lower)
                 self.hint = r.best.inputs
         return sorted(rows, key=lambda r: r.k)
-
-
-# ---------------------------------------------------------------------- the SDP oracle
-def _direct_dual_solve(prob: LmiProblem) -> tuple[SolverResult, Any, float, float]:
-    """Solve the conic form of :mod:`designer.solvers.cvxopt_conic` keeping CVXOPT's duals.
-
-    Returns the solver result, the decay block's multiplier (scaled coordinates, or None),
-    the dual objective as a bound on nu (inf when the dual is not usable) and the dual
-    infeasibility CVXOPT reports.
-    """
-    from cvxopt import matrix, solvers, spmatrix
-
-    from designer.solvers.cvxopt_conic import OPTIONS, TOLERANCE, conic_blocks
-
-    t0 = time.perf_counter()
-    F, F0, nP, nY = conic_blocks(prob)
-    Gs = []
-    for Fk in F:
-        nvar, m, _ = Fk.shape
-        flat = Fk.reshape(nvar, m * m)
-        col, row = np.nonzero(flat)
-        Gs.append(spmatrix((-flat[col, row]).tolist(), row.tolist(), col.tolist(), (m * m, nvar)))
-    c = np.zeros(nP + nY + 1)
-    c[-1] = -1.0
-    try:
-        sol = solvers.sdp(matrix(c), Gs=Gs, hs=[matrix(np.ascontiguousarray(h)) for h in F0],
-                          kktsolver="chol", options=OPTIONS)
-    except (ValueError, ArithmeticError):
-        wall = time.perf_counter() - t0
-        return SolverResult(None, None, math.nan, "error", -1, TOLERANCE, wall, "CVXOPT"), \
-            None, math.inf, math.inf
-    wall = time.perf_counter() - t0
-    status = sol["status"] if sol["status"] in ("optimal", "unknown") else "unknown"
-    if sol["x"] is None:
-        return SolverResult(None, None, math.nan, status, int(sol["iterations"]), TOLERANCE,
-                            wall, "CVXOPT"), None, math.inf, math.inf
-    x = np.array(sol["x"]).ravel()
-    n, s_in = prob.n_x, prob.n_s
-    a, b = np.tril_indices(n)
-    P = np.zeros((n, n))
-    P[a, b] = x[:nP]
-    P[b, a] = x[:nP]
-    Y = x[nP:nP + nY].reshape(s_in, n)
-    res = SolverResult(P, Y, float(x[-1]), status, int(sol["iterations"]), TOLERANCE, wall,
-                       "CVXOPT")
-    dual_obj = sol.get("dual objective")
-    nu_dual = -float(dual_obj) if dual_obj is not None else math.inf
-    dinf = sol.get("dual infeasibility")
-    Z = np.array(sol["zs"][0]) if sol.get("zs") else None
-    return res, Z, nu_dual, float(dinf) if dinf is not None else math.inf
-
-
-# A dual point is used for bounds only when CVXOPT reports it this nearly feasible (its
-# relative residual).  CVXOPT stops at "unknown" on most of these SDPs with residuals
-# 1e-7..1e-5 and primal-dual gaps ~1e-9.
-DUAL_FEAS_TOL = 1e-5
-CHARGE_TOL = 1e-5
-
-
-def _cvxpy_dual_solve(prob: LmiProblem, solver: str) -> tuple[SolverResult, Any, float, float]:
-    """The same SDP through cvxpy (CVXOPT with its robust KKT solver, or Clarabel).
-
-    Used when the direct solve leaves no usable dual.  cvxpy's "optimal" means the solver met
-    its tolerances; then its objective is trusted as the bound on nu (the dual feasibility is
-    reported as 0), otherwise it is not (inf).
-    """
-    import cvxpy as cp
-
-    from designer.solvers.cvxpy_model import build
-
-    problem, Pv, Yv, nuv = build(prob)
-    opts: dict[str, Any] = (
-        {"abstol": 1e-7, "reltol": 1e-6, "feastol": 1e-7, "kktsolver": "robust"}
-        if solver == "CVXOPT" else {}
-    )
-    t0 = time.perf_counter()
-    try:
-        problem.solve(solver=solver, **opts)
-        status = "optimal" if problem.status == cp.OPTIMAL else "unknown"
-    except cp.error.SolverError:
-        status = "error"
-    wall = time.perf_counter() - t0
-    stats = problem.solver_stats
-    iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
-    if Pv.value is None or Yv.value is None or nuv.value is None:
-        return SolverResult(None, None, math.nan, status, iters, 1e-7, wall, solver), None, \
-            math.inf, math.inf
-    res = SolverResult(np.asarray(Pv.value), np.asarray(Yv.value), float(nuv.value), status,
-                       iters, 1e-7, wall, f"CVXPY-{solver}")
-    Z = problem.constraints[0].dual_value
-    ok = status == "optimal" and Z is not None
-    return res, (np.asarray(Z) if ok else None), (res.nu if ok else math.inf), \
-        (0.0 if ok else math.inf)
-
-
-def _solve_chain(
-    model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
-    u_max: float, prob: LmiProblem,
-) -> tuple[Synthesis | None, Any, float, int]:
-    """Solve ``prob`` by the direct CVXOPT form, then cvxpy+CVXOPT (robust KKT), then
-    cvxpy+Clarabel, until one attempt gives a certified point and one a usable dual.
-
-    Returns the certified synthesis (None if no attempt certified one; without the input LMI
-    a point violating the input bound does not count), the decay multiplier of the first
-    usable dual (None if none), the lower bound on mu from that dual's objective (0 if none)
-    and the number of solver calls.
-    """
-    attempts: tuple[Callable[[LmiProblem], tuple[SolverResult, Any, float, float]], ...] = (
-        _direct_dual_solve,
-        lambda p: _cvxpy_dual_solve(p, "CVXOPT"),
-        lambda p: _cvxpy_dual_solve(p, "CLARABEL"),
-    )
-    syn: Synthesis | None = None
-    Zu: Any = None
-    mu_lower = 0.0
-    calls = 0
-    for attempt in attempts:
-        res, Z, nu_dual, dinf = attempt(prob)
-        calls += 1
-        # Weak duality needs a feasible dual point; CVXOPT's is feasible only to its residual,
-        # so a dual is trusted only when it is nearly feasible AND its objective meets the
-        # primal one (then both are the SDP optimum to the tolerance).  Without the input
-        # LMI the multiplier must also carry unit charge on W (<Z, Bd Bd'>/alpha = 1).
-        usable = (
-            Z is not None and dinf <= DUAL_FEAS_TOL and 0 < nu_dual < math.inf and res.nu > 0
-            and abs(nu_dual - res.nu) <= REL_TOL * nu_dual
-        )
-        if usable and not prob.with_input:
-            charge = float(np.sum(Z * (prob.Bd @ prob.Bd.T))) / prob.alpha
-            usable = abs(charge - 1.0) <= CHARGE_TOL
-        if usable and Zu is None:
-            Zu, mu_lower = Z, 1.0 / math.sqrt(nu_dual)
-        if syn is None and res.P is not None:
-            P, Y, K = _unscale(model, g, res)
-            cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
-            if cert.certified:
-                stage = "bnb_node+input" if prob.with_input else "bnb_node"
-                rec = SolveRecord(stage, res.solver, res.status, res.iterations, res.tolerance,
-                                  res.wall_s)
-                syn = Synthesis(
-                    inputs=g, disturbed=w, alpha=float(alpha), P=P, Y=Y, K=K, mu=cert.mu,
-                    mu0=cert.mu0, mu1=cert.mu1, lmi_max_eig=cert.lmi_max_eig,
-                    certified=cert.certified, record=rec,
-                    mu_solver=1.0 / math.sqrt(res.nu) if res.nu > 0 else math.inf,
-                    input_active=prob.with_input, input_ratio=cert.input_ratio,
-                    reason=cert.reason,
-                )
-            elif not prob.with_input and cert.input_ratio > 1.0:
-                # the relaxation's optimum breaks the input bound: only the problem with the
-                # input LMI can give the point; its dual is still this relaxation's
-                if Zu is not None:
-                    break
-                continue
-        if syn is not None and Zu is not None:
-            break
-    return syn, Zu, mu_lower, calls
-
-
-def _decay_dual_solve(
-    model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
-    u_max: float, p_min_eig: float,
-) -> tuple[Synthesis, NDArray[np.float64] | None, float, int]:
-    """g(I, W) with a certified point, a lower bound from a dual, and the decay multiplier.
-
-    First the SDP of designer.lmi without the input LMI: a relaxation, so its dual objective
-    bounds mu from below, and its decay multiplier gives the transfer charges z (the module
-    text, item 4; the input LMI would break their scaling argument).  When its optimum
-    violates the input bound, the problem with the input LMI is solved as well: its point is
-    the certified one and its dual objective the tighter lower bound.  solve_mu is the last
-    resort for the point.  Returns (synthesis, z normalised on W or None, lower bound on mu,
-    solver calls).
-    """
-    prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
-    syn, Z, mu_lower, calls = _solve_chain(model, g, w, alpha, rho, u_max, prob)
-    z = None
-    if Z is not None:
-        t = model.state_scaling()
-        Bz = model.Bd_all / t[:, None]
-        zz = np.clip(np.einsum("ji,jk,ki->i", Bz, Z, Bz) / alpha, 0.0, None)
-        tot = float(zz[w].sum())
-        if tot > 0:
-            z = zz / tot
-    if syn is None:
-        prob_in = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=True)
-        syn, _, lower_in, c2 = _solve_chain(model, g, w, alpha, rho, u_max, prob_in)
-        calls += c2
-        mu_lower = max(mu_lower, lower_in)
-    if syn is None:
-        syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig)
-        calls += 1
-    return syn, z, mu_lower, calls
-
-
-def sdp_evaluator(
-    model: Model, alpha: float, *, rho: float, u_max: float, p_min_eig: float = 1e-7,
-    solver: str = "auto", duals: bool = True,
-) -> Evaluator:
-    """The evaluator g(I, W) of the search: one certified SDP per call.
-
-    With ``duals`` (the default) every SDP is solved by CVXOPT on the conic form of
-    :mod:`designer.solvers.cvxopt_conic`, keeping the dual: its objective is the lower bound
-    that proves a leaf or a node worse than the incumbent whatever the primal status says
-    (CVXOPT often stops at "unknown" on good points), and the decay LMI's multiplier feeds the
-    dual transfer bound.  :func:`designer.lmi.solve_mu` (which returns no dual) is the
-    fallback when the point cannot be certified or the input bound is active, and the only
-    path when ``duals`` is false (then ``solver`` chooses).  ``Evaluation.lower`` is the dual
-    bound, or the primal value when the solver reports convergence, less ``REL_TOL``; 0 when
-    neither is available.
-    """
-    n = model.n_u
-    def evaluate(I: int, W: int, bound: bool = False) -> Evaluation:
-        g, w = mask_to_gamma(I, n), mask_to_gamma(W, n)
-        if not g.any() or not is_stabilisable(model.A, model.Bu[:, g]):
-            return Evaluation(I, W, math.inf, math.inf, False)
-        z = None
-        if duals:
-            syn, z, dual_lower, calls = _decay_dual_solve(model, g, w, alpha, rho, u_max,
-                                                          p_min_eig)
-        else:
-            syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
-                           solver=solver)
-            dual_lower, calls = 0.0, 1
-        if syn.record.status == "unstabilisable":
-            return Evaluation(I, W, math.inf, math.inf, False, None, syn)
-        mu = syn.mu if syn.certified else math.inf
-        # a lower bound on the SDP optimum: the dual objective when usable; the primal value
-        # only when the solver reports convergence ("optimal"), never at an "unknown" point
-        lower = dual_lower
-        if syn.record.status == "optimal" and math.isfinite(syn.mu_solver):
-            lower = max(lower, min(syn.mu_solver, mu))
-        lower = min(lower, mu) * (1.0 - REL_TOL)
-        return Evaluation(I, W, float(mu), float(lower), bool(syn.certified), z, syn, calls)
-
-    return evaluate
 
 
 def _build_search(

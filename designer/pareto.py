@@ -53,7 +53,7 @@ class ParetoRow:
     @property
     def esas(self) -> list[int]:
         """The selection as 1-based ESA numbers."""
-        return [] if self.gamma is None else [i + 1 for i in np.flatnonzero(self.gamma)]
+        return [] if self.gamma is None else [int(i) + 1 for i in np.flatnonzero(self.gamma)]
 
 
 @dataclass

@@ -35,6 +35,7 @@ from designer.model import Model
 __all__ = [
     "SymmetryGroup",
     "check_symmetry",
+    "element_orbits",
     "fibres_of",
     "network_symmetry_group",
     "trivial_group",

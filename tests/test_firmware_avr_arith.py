@@ -118,7 +118,8 @@ def test_arithmetic_is_bit_exact_on_the_avr(tmp_path: Path) -> None:
     run = subprocess.run(["simavr", str(elf)], capture_output=True, text=True, errors="replace",
                          timeout=120, stdin=subprocess.DEVNULL)
     out = run.stdout + run.stderr
-    n = len(dk) + len(est) + len(gx)
+    # + the 2- and 4-row gain kernels on every run of consecutive dot cases
+    n = len(dk) + (len(dk) - 1) + (len(dk) - 3) + len(est) + len(gx)
     assert f"selftest ok {n}" in out, out[-2000:]
 
 

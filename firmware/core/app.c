@@ -29,6 +29,13 @@ static uint8_t rx_overlong; /* the frame being received did not fit: drop it at 
 static uint8_t tel_raw[EXO_PROTO_HEADER_LEN + EXO_TELEMETRY_LEN + EXO_PROTO_CRC_LEN];
 static uint8_t tel_pending;
 
+/* The sensor counts of the sequence in progress, stored by the back end's interrupt
+ * (exo_sensor_sample_isr, hal.h); the estimator runs on them in the main context
+ * (exo_app_estimate): run from the ADC interrupt it cost ~450 cycles a sensor, most of it
+ * saving registers around the calls. */
+volatile uint16_t exo_sensor_counts[EXO_NMASS];
+volatile uint8_t exo_sensors_pending;
+
 /* Replies to commands, framed in the idle time after the tick (exo_app_background) so that a
  * command costs the control step only its decoding. */
 #define REPLY_QUEUE 4u
@@ -397,6 +404,7 @@ void exo_app_boot(uint8_t reset_cause) {
     rx_overlong = 0;
     tel_pending = 0;
     n_replies = 0;
+    exo_sensors_pending = 0;
     exo_app.reset_cause = reset_cause;
     exo_app.decimation = EXO_TELEMETRY_DECIMATION;
     exo_app.safe = 1;
@@ -433,9 +441,20 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     }
     if (!hal_sensors_wait()) {
         exo_sensor_predict_all(&exo_app.ctl);
+    } else {
+        exo_app_estimate(); /* SIL, or a main loop that had no idle time since the samples */
     }
+#if defined(EXO_NUMBER_FORMAT_FLOAT)
+    exo_app.gain_period = exo_app.rot.period;
+#else
+    /* the gains in SRAM: a period selected by a command in this tick is copied in the idle
+     * time after it and applies from the next tick, like a scheduled switch (the copy inside
+     * the step would add ~6 000 cycles and miss the next sampling sequence) */
+    exo_app.gain_period = exo_app.ctl.k_loaded ? (uint8_t)(exo_app.ctl.k_loaded - 1u)
+                                               : exo_app.rot.period;
+#endif
     uint16_t first_bad;
-    uint8_t n_bad = exo_control_step(&exo_app.ctl, T, exo_app.rot.period, &first_bad);
+    uint8_t n_bad = exo_control_step(&exo_app.ctl, T, exo_app.gain_period, &first_bad);
     exo_app.sensors_ok = (uint8_t)(n_bad == 0);
     if (n_bad) {
         enter_fault(EXO_FAULT_SENSOR_RANGE, first_bad);
@@ -464,7 +483,14 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     hal_sensors_release();
 }
 
-void exo_sensor_sample_isr(uint8_t sensor, uint16_t count) {
-    /* inline on the static state: direct addresses, no second call (control.h) */
-    exo_sensor_sample_inline(&exo_app.ctl, sensor, count);
+void exo_app_estimate(void) {
+    if (!exo_sensors_pending) {
+        return;
+    }
+    /* the next sequence starts after the next tick, which comes after this: the counts do
+     * not change under the loop */
+    exo_sensors_pending = 0;
+    for (uint8_t i = 0; i < EXO_NMASS; i++) {
+        exo_sensor_sample_inline(&exo_app.ctl, i, exo_sensor_counts[i]);
+    }
 }

@@ -39,6 +39,7 @@ typedef struct {
     uint8_t decim_count;
     uint8_t reset_cause;
     uint8_t sensors_ok;     /* every sensor was inside the window at the last tick */
+    uint8_t gain_period;    /* the period whose gains the last step applied */
 #if defined(EXO_CAN)
     exo_can_t can;
 #endif
@@ -56,6 +57,10 @@ void exo_app_tick(uint8_t ticks_elapsed);
  * the fault_event frames of faults that latched (the drive is already safe).  Call it after
  * exo_app_tick, before the next tick. */
 void exo_app_background(void);
+/* The estimator on the sensor counts of a completed sequence, if one is waiting: the back end
+ * calls it in idle time before the tick (AVR main loop), and the tick calls it in case it
+ * did not run (SIL, or no idle time since the last sample). */
+void exo_app_estimate(void);
 uint8_t exo_app_flags(void);
 
 #endif /* EXO_CORE_APP_H_ */

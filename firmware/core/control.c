@@ -1,7 +1,5 @@
 #include "control.h"
 
-#include <string.h>
-
 void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T) {
     e->tsv = hal_flash_u16(&T->est[0]);
     e->a = hal_flash_u16(&T->est[1]);
@@ -99,7 +97,10 @@ void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
          * clamped to the limits it was computed from.  The bias makes the kernel's sum of
          * k * (x + 2^15) the exact sum of k * x, plus the rounding of the shift below. */
         const uint8_t g = (uint8_t)(b + 4u <= n ? 4u : 2u);
-        memcpy(acc, &c->kbias[b], (size_t)g * sizeof acc[0]);
+        acc[0] = (int32_t)c->kbias[b];
+        acc[1] = (int32_t)c->kbias[b + 1u];
+        acc[2] = (int32_t)c->kbias[(uint8_t)(b + 2u) % EXO_KRAM_ROWS]; /* unused if g == 2 */
+        acc[3] = (int32_t)c->kbias[(uint8_t)(b + 3u) % EXO_KRAM_ROWS];
         if (g == 4u) {
             hal_dot4_i16(&c->kram[(uint16_t)b * EXO_NX], c->x, acc);
         } else {

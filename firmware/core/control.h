@@ -178,7 +178,7 @@ uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t
 
 /* u = -K^period x_hat on the active rows of `period`, saturated at +-EXO_FORCE_LIMIT; the
  * inactive rows get 0.  Fixed point: loads the period first if it is not the one in the
- * SRAM buffer (a commanded switch inside the tick; the scheduled ones are preloaded). */
+ * SRAM buffer (a zeroed exo_control_t loads on first use; the app passes the loaded one). */
 void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period);
 
 /* Force (LSB) -> PWM duty 0..EXO_PWM_TOP and direction (1 = reverse, negative force), with

@@ -29,15 +29,27 @@ void hal_start(void);
 
 /* Position sensors.  The back end samples every sensor on its own, timed by the hardware so
  * that the sampling instants do not move with the main loop, and hands each 10-bit count to
- * the core's exo_sensor_sample_isr (below) in sensor order.  AVR: from the ADC interrupt, in
- * the idle end of the previous period, so that the estimate is ready at the tick; SIL: at
- * the tick.  hal_sensors_wait returns once this tick's sensors are all in (0: the sequence
+ * the core's exo_sensor_sample_isr (below) in sensor order, which only stores it; the core
+ * runs the estimator on a complete sequence in exo_app_estimate.  AVR: the samples come from
+ * the ADC interrupt in the idle end of the previous period and the main loop estimates them
+ * while it waits for the tick, so that the estimate is ready at the tick; SIL: at the tick.  hal_sensors_wait returns once this tick's sensors are all in (0: the sequence
  * was skipped because the previous step still held the estimate, an overrun);
  * hal_sensors_release says the tick is done with the estimate. */
 uint8_t hal_sensors_wait(void);
 void hal_sensors_release(void);
-/* Provided by the core (core/app.c), called by the back end. */
-void exo_sensor_sample_isr(uint8_t sensor, uint16_t count);
+/* Provided by the core (state in core/app.c), called by the back end.  Inline: called from
+ * the ADC interrupt, a call would make the handler save every call-clobbered register
+ * (~140 cycles a sample instead of ~60). */
+extern volatile uint16_t exo_sensor_counts[EXO_NMASS];
+extern volatile uint8_t exo_sensors_pending; /* a complete sequence awaits the estimator */
+static inline void exo_sensor_sample_isr(uint8_t sensor, uint16_t count) {
+    if (sensor < EXO_NMASS) {
+        exo_sensor_counts[sensor] = count;
+        if (sensor == EXO_NMASS - 1u) {
+            exo_sensors_pending = 1;
+        }
+    }
+}
 
 /* H-bridges: duty 0..EXO_PWM_TOP, reverse = direction pin level, and the common enable. */
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse);

@@ -311,6 +311,26 @@ static void test_boot_and_commands(void) {
     sil_tick();
     drain(&fr);
     CHECK(fr.ack_result == EXO_RESULT_UNKNOWN_COMMAND, "unknown command answered");
+#if EXO_NP > 1 && !defined(EXO_NUMBER_FORMAT_FLOAT)
+    {
+        /* a commanded switch: its tick keeps the gains in SRAM, the copy of the new table is
+         * made in the idle time after it, and they apply from the next tick */
+        uint8_t p_old = exo_app.rot.period, p_new = (uint8_t)((p_old + 1u) % EXO_NP);
+        CHECK(exo_app.ctl.k_loaded == p_old + 1u, "the running period's gains are in SRAM");
+        send_cmd(EXO_FRAME_SELECT_PERIOD, &p_new, 1);
+        sil_tick();
+        drain(&fr);
+        CHECK(fr.ack_type == EXO_FRAME_SELECT_PERIOD && fr.ack_result == EXO_RESULT_OK,
+              "select acked");
+        CHECK(exo_app.rot.period == p_new && exo_app.gain_period == p_old,
+              "the select's own tick applies the loaded gains (%u, %u)", exo_app.rot.period,
+              exo_app.gain_period);
+        CHECK(exo_app.ctl.k_loaded == p_new + 1u, "the new table is loaded after the tick");
+        sil_tick();
+        CHECK(exo_app.gain_period == p_new, "the new gains apply from the next tick");
+        CHECK(fault_bits() == 0, "no fault from the switch: %04x", fault_bits());
+    }
+#endif
     uint8_t dec = 1;
     send_cmd(EXO_FRAME_SET_DECIMATION, &dec, 1);
     sil_tick();

@@ -4,9 +4,10 @@
  *   starts the sensor sequence, so that the conversions and the estimator run in the idle
  *   end of the previous period and the estimate is ready when the tick comes.
  * ADC: one conversion per sensor at 500 kHz (prescaler 32, 13 ADC clocks = 26 us); the ADC
- *   ISR passes each count to the core's estimator (exo_sensor_sample_isr) and then starts
- *   the next conversion, so the ISR never re-enters; it runs with interrupts enabled
- *   (ISR_NOBLOCK) so that the UART keeps its latency.  16 sensors take ~0.75 ms.
+ *   ISR passes each count to the core (exo_sensor_sample_isr, which stores it for the
+ *   estimator that the main loop runs) and then starts the next conversion, so the ISR never
+ *   re-enters; it runs with interrupts enabled (ISR_NOBLOCK) so that the UART keeps its
+ *   latency.  16 sensors take ~0.5 ms.
  * Timers 3/4/5: fast PWM, TOP in ICRn (EXO_PWM_TOP), prescaler 1; a channel at duty 0 has its
  *   compare output disconnected, so the pin is held low (no 1-clock spike per period).
  * USART0: U2X, interrupt-driven rings (single writer, single reader, power-of-two sizes).
@@ -29,15 +30,17 @@
 #error "control rate too low for Timer1 at /8"
 #endif
 /* How long before the tick the sensor sequence starts, in Timer1 counts (F_CPU/8).  Per
- * sensor: one conversion (13 ADC clocks of 32 cycles) plus the ADC ISR with the estimator
- * (~400 cycles measured) and the UART interrupts nested in it while telemetry drains (up to
- * ~300 more).  The long lead covers all of that, so the step never waits for the sensors;
- * it is used when the step (estimated from the most ESAs any period drives) still fits the
- * rest of the period, else the short lead: then the last sensors may be estimated at the
- * start of the step. */
+ * sensor: one conversion (13 ADC clocks of 32 cycles), the ADC ISR storing the count (~100
+ * cycles measured) with the UART interrupts that may nest in it, and the core's estimator
+ * for that sensor, run by the main loop after the last sample (~280 cycles measured).
+ * The long lead covers all of that with room for the idle-time framing of the previous
+ * telemetry, so the step never waits for the sensors; it is used when the step (estimated
+ * from the most ESAs any period drives, ~1 000 cycles an active ESA measured) still fits
+ * the rest of the period, else the short lead: then the estimator may run at the start of
+ * the step. */
 #define LEAD_LONG ((EXO_NMASS * (13u * 32u + 700u)) / 8u)
 #define LEAD_SHORT ((EXO_NMASS * (13u * 32u + 400u)) / 8u)
-#define STEP_CYCLES_ESTIMATE (5000ul + 1200ul * EXO_MAX_ACTIVE)
+#define STEP_CYCLES_ESTIMATE (3000ul + 1000ul * EXO_MAX_ACTIVE)
 #if LEAD_LONG * 8ul + STEP_CYCLES_ESTIMATE + 2000ul <= (EXO_TIMER1_OCR + 1ul) * 8ul
 #define ADC_LEAD LEAD_LONG
 #else
@@ -291,6 +294,20 @@ uint16_t hal_uart_write(const uint8_t *buf, uint16_t n) {
     tx_head = h; /* single 8-bit store: the ISR sees all of the frame or none */
     UCSR0B |= _BV(UDRIE0);
     return n;
+}
+
+/* Hold the transmitter's interrupt during the control step: the telemetry that the idle
+ * time queued after the previous step would otherwise drain into this one (~60 cycles a
+ * byte, up to ~100 bytes), the largest source of its jitter.  The link idles for the step
+ * (~0.6 ms of 2 ms); the telemetry needs ~10 % of it. */
+void hal_avr_uart_tx_hold(uint8_t hold) {
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        if (hold) {
+            UCSR0B &= (uint8_t)~_BV(UDRIE0);
+        } else if (tx_head != tx_tail) {
+            UCSR0B |= _BV(UDRIE0);
+        }
+    }
 }
 
 ISR(USART0_UDRE_vect) {

@@ -17,6 +17,8 @@ extern volatile uint8_t hal_avr_late;
  * scan completes).  PIL harnesses read this symbol, or scan the painted RAM themselves. */
 extern uint16_t hal_avr_stack_free;
 void hal_avr_stack_scan_step(void);
+/* 1: hold the UART transmitter's interrupt (for the control step); 0: resume it. */
+void hal_avr_uart_tx_hold(uint8_t hold);
 void hal_avr_can_init(void);
 
 #endif /* HAL_AVR_H_ */

@@ -1,5 +1,5 @@
 /* AVR entry point: boot, then one exo_app_tick per Timer1 tick; the idle time frames the
- * telemetry and scans the painted stack. */
+ * telemetry, runs the estimator once the sensors are in, and scans the painted stack. */
 #include <avr/io.h>
 #include <util/atomic.h>
 
@@ -27,6 +27,7 @@ int main(void) {
     for (;;) {
         uint8_t n;
         while ((n = hal_avr_ticks_pending) == 0) {
+            exo_app_estimate(); /* the sensors sampled since the last tick, if complete */
             hal_avr_stack_scan_step();
 #if defined(EXO_CAN)
             hal_can_poll();
@@ -41,9 +42,11 @@ int main(void) {
             }
         }
         hal_avr_reading = 1;
+        hal_avr_uart_tx_hold(1);
         exo_app_tick(n);
         uint16_t c;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { c = TCNT1; }
+        hal_avr_uart_tx_hold(0);
         c = (uint16_t)(c * 8u);
         exo_step_cycles_last = c;
         if (c > exo_step_cycles_max) {
