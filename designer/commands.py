@@ -112,6 +112,11 @@ def _cmd_design(args: argparse.Namespace) -> int:
     _progress(f"wrote {out_dir}/design.json, report.md, design.mat "
               f"in {time.perf_counter() - t0:.1f} s")
     s = summary(run, out_dir)
+    if cfg.periods.damaged and cfg.periods.count == 1:
+        s["damage"] = _damage_cost(cfg, run.periods[0].synthesis.mu, time_limit)
+        d = s["damage"]
+        _progress(f"ESAs {d['damaged']} damaged: mu {d['mu_undamaged']:.4g} with every ESA "
+                  f"available -> {d['mu']:.4g} ({d['loss_percent']:+.1f} %)")
     if args.json:
         print(json.dumps(s, sort_keys=True))
     else:
@@ -119,6 +124,31 @@ def _cmd_design(args: argparse.Namespace) -> int:
               f"mu = {s['mu']:.4g} (mu^2 = {s['mu2']:.4g}), verified; hash {s['hash'][:16]}; "
               f"{out_dir}")
     return 0
+
+
+def _damage_cost(cfg: Config, mu_damaged: float, time_limit: float | None) -> dict[str, Any]:
+    """What the damaged ESAs cost: the same method on the intact network, same alpha rules."""
+    import importlib
+
+    from designer.design import METHODS
+    from designer.model import build_model
+
+    raw = cfg.model_dump()
+    raw["periods"]["damaged"] = []
+    intact = Config.model_validate(raw)
+    module, name = METHODS[intact.design.method]
+    fn = getattr(importlib.import_module(module), name)
+    model = build_model(intact)
+    result = (fn(model, intact, time_limit=time_limit) if intact.design.method == "C"
+              else fn(model, intact))
+    mu0 = float(result.synthesis.mu)
+    return {
+        "damaged": list(cfg.periods.damaged),
+        "mu": float(mu_damaged),
+        "mu_undamaged": mu0,
+        "gamma_undamaged": [int(v) for v in result.synthesis.inputs],
+        "loss_percent": 100.0 * (float(mu_damaged) - mu0) / mu0,
+    }
 
 
 def _cmd_pareto(args: argparse.Namespace) -> int:
