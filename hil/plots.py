@@ -2,7 +2,8 @@
 
 One figure, five panels sharing the time axis: positions (SIL against the designer's
 reference), the estimate of one position, the forces, ||p(t)||_2 against its bound mu rho,
-and the firmware's period, flags and fault word.
+and the firmware's period, flags and fault word; a sixth with the coil temperatures when the
+design has a thermal model.
 """
 
 from __future__ import annotations
@@ -29,10 +30,13 @@ def plot_run(
     p_norm: NDArray[np.float64],
     p_bound: float,
     title: str,
+    temperatures_C: NDArray[np.float64] | None = None,
+    temperature_limit_C: float | None = None,
 ) -> None:
-    """Draw the run into ``path`` (PNG)."""
+    """Draw the run into ``path`` (PNG); a sixth panel of coil temperatures when given."""
     n_m = sil.x.shape[1] // 2
-    fig, ax = plt.subplots(5, 1, figsize=(10, 13), sharex=True)
+    rows = 5 if temperatures_C is None else 6
+    fig, ax = plt.subplots(rows, 1, figsize=(10, 2.6 * rows), sharex=True)
     t = sil.t
     for i in range(n_m):
         ax[0].plot(t, sil.x[:, i] * 1e3, lw=0.8)
@@ -57,8 +61,15 @@ def plot_run(
     ax[4].step(t, sil.fault, where="post", label="fault")
     ax[4].step(t, sil.enable, where="post", label="enable")
     ax[4].set_ylabel("firmware")
-    ax[4].set_xlabel("t, s")
     ax[4].legend(loc="upper right")
+    if temperatures_C is not None:
+        for i in range(temperatures_C.shape[1]):
+            ax[5].plot(t, temperatures_C[:, i], lw=0.8, label=f"ESA {i + 1}")
+        if temperature_limit_C is not None:
+            ax[5].axhline(temperature_limit_C, color="r", ls="--", label="limit")
+        ax[5].set_ylabel("coil, C")
+        ax[5].legend(loc="upper right", ncol=3, fontsize="small")
+    ax[-1].set_xlabel("t, s")
     fig.tight_layout()
     fig.savefig(path, dpi=90, format="png")
     plt.close(fig)

@@ -33,6 +33,7 @@ from hil.errors import DesignFileError
 from hil.faults import Fault
 from hil.lockstep import Lockstep, Scenario, SilTrace
 from hil.sil_lib import SilFirmware
+from hil.thermal import coil_temperatures, thermal_config
 
 __all__ = ["SilOptions", "SilResult", "p_norm", "resolve_amplitude", "run_sil", "simulate"]
 
@@ -64,6 +65,7 @@ class SilResult:
     p_norm: Array
     report: dict[str, Any]
     files: list[Path] = field(default_factory=list)
+    temperatures_C: Array | None = None
 
     @property
     def ok(self) -> bool:
@@ -124,6 +126,7 @@ def run_sil(
     with tempfile.TemporaryDirectory(prefix="exo-sil-build-") as tmp:
         build = build or build_sil(design_path, Path(tmp))
         fw = SilFirmware(build.library, design.n_x, design.n_u)
+        top = fw.top
         try:
             scenario = Scenario(
                 duration_s=duration,
@@ -137,6 +140,7 @@ def run_sil(
             fw.close()
     pn = p_norm(design, trace)
     report = _check(design, build, trace, pn, options, duration, amplitude, wall)
+    temps = _temperatures(design, design_path, trace, top, report)
     result = SilResult(
         design=design,
         trace=trace,
@@ -144,10 +148,29 @@ def run_sil(
         dev=report.pop("_dev"),
         p_norm=pn,
         report=report,
+        temperatures_C=temps,
     )
     if out_dir is not None:
         result.files = _write(result, out_dir, options, design_path)
     return result
+
+
+def _temperatures(
+    design: SilDesign, design_path: Path, trace: SilTrace, top: int, report: dict[str, Any]
+) -> Array | None:
+    """Coil temperatures from the bridges' voltages, checked against the design's limit."""
+    th = thermal_config(design_path)
+    if th is None:
+        return None
+    temps = coil_temperatures(trace, top, design.supply_voltage, design.control_rate_hz, th)
+    peak = temps.max(axis=0)
+    report["temperature_C"] = {"max_per_esa": peak.tolist(), "limit": th.limit_C,
+                               "ambient": th.ambient_C}
+    report["checks"]["temperatures_below_limit"] = {
+        "applies": True, "ok": bool(peak.max() <= th.limit_C)
+    }
+    report["checks_passed"] = all(c["ok"] for c in report["checks"].values() if c["applies"])
+    return temps
 
 
 def _check(
@@ -261,6 +284,8 @@ def _write(
     extra: dict[str, Array] = {}
     if result.ref is not None:
         extra = {"ref_t": result.ref.t, "ref_x": result.ref.x, "ref_u": result.ref.u}
+    if result.temperatures_C is not None:
+        extra["coil_temperature_C"] = result.temperatures_C
     writers = trace_writers(result.trace, result.p_norm, extra)
     writers["sil_report.json"] = lambda p: p.write_text(
         json.dumps(result.report, indent=2, default=float)
@@ -278,5 +303,7 @@ def _write(
             result.p_norm,
             result.report["p_bound_mu_rho"],
             Path(result.design.source).name,
+            result.temperatures_C,
+            (result.report.get("temperature_C") or {}).get("limit"),
         )
     return atomic_outputs(out_dir, writers)
