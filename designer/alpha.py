@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -57,6 +58,13 @@ def _score(s: Synthesis) -> float:
     return s.mu if s.certified else float("inf")
 
 
+def _grid_point(task: tuple[Any, ...]) -> Synthesis:
+    """One grid SDP, a module-level function so that worker processes can receive it."""
+    model, gamma, alpha, rho, u_max, p_min_eig, solver, per_actuator = task
+    return synthesize(model, np.array(gamma), alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
+                      solver=solver, per_actuator=per_actuator)
+
+
 def alpha_search(
     model: Model,
     gamma: object,
@@ -72,6 +80,8 @@ def alpha_search(
     refine_iter: int = 8,
     refine_rtol: float = 1e-3,
     progress: Progress = None,
+    workers: int | None = 1,
+    scheduler: str | None = None,
 ) -> AlphaSearch:
     """Best certified mu over alpha in [alpha_min, alpha_max] for selection ``gamma``.
 
@@ -92,6 +102,10 @@ def alpha_search(
         Refinement stops when the bracket is this small relative to alpha.
     progress : callable(str), optional
         Receives one line per SDP.
+    workers, scheduler
+        Where the grid's SDPs run (:func:`designer.parallel.map_problems`): ``workers``
+        local processes (None: one per core, 1: serially here), or the Dask cluster at
+        ``scheduler``.  The refinement is sequential (each step needs the previous one).
 
     Returns
     -------
@@ -128,8 +142,24 @@ def alpha_search(
     grid = np.geomspace(alpha_min, alpha_max, points)
     # from the top down: the u_max LMI binds at small alpha (large mu), so it is met late
     scores = [0.0] * points
-    for k in range(points - 1, -1, -1):
-        scores[k] = evaluate(float(grid[k]), f"{points - k}/{points}")
+    if workers == 1 and scheduler is None:
+        for k in range(points - 1, -1, -1):
+            scores[k] = evaluate(float(grid[k]), f"{points - k}/{points}")
+    else:
+        from designer.parallel import map_problems
+
+        t0 = time.perf_counter()
+        tasks = [(model, tuple(bool(v) for v in g), float(a), rho, u_max, p_min_eig, solver,
+                  per_actuator) for a in grid]
+        results = map_problems(_grid_point, tasks, scheduler=scheduler, workers=workers)
+        for k, s in enumerate(results):
+            seen[float(grid[k])] = s
+            records.append(s.record)
+            if s.input_active:
+                active_below[0] = max(active_below[0], float(grid[k]))
+            scores[k] = _score(s)
+        if progress is not None:
+            progress(f"alpha grid: {points} SDPs in parallel in {time.perf_counter() - t0:.2f} s")
     i = int(np.argmin(scores))
     cap = ""
     if np.isfinite(scores[i]) and refine_iter > 0:
@@ -168,7 +198,8 @@ def method_a(model: Model, cfg: Config, progress: Progress = None) -> MethodResu
     else:
         search = alpha_search(
             model, gamma, alpha_min=d.alpha_min, alpha_max=d.alpha_max, points=d.alpha_points,
-            progress=progress, **common,  # type: ignore[arg-type]
+            progress=progress, workers=d.workers, scheduler=d.scheduler,
+            **common,  # type: ignore[arg-type]
         )
     best = search.best
     if not best.certified:

@@ -73,6 +73,19 @@ def apply_overrides(cfg: Config, args: argparse.Namespace) -> tuple[Config, dict
             raise ConfigError(f"--alpha {alpha}: the decay rate must be > 0, e.g. --alpha 0.1")
         raw["design"]["alpha"] = alpha
         changed["design.alpha"] = alpha
+    workers = getattr(args, "workers", None)
+    if workers is not None:
+        if workers < 1:
+            raise ConfigError(f"--workers {workers}: give at least 1 (1 runs serially)")
+        raw["design"]["workers"] = workers
+        changed["design.workers"] = workers
+    scheduler = getattr(args, "scheduler", None)
+    if scheduler is not None:
+        from designer.parallel import check_scheduler
+
+        check_scheduler(scheduler)
+        raw["design"]["scheduler"] = scheduler
+        changed["design.scheduler"] = scheduler
     damaged = getattr(args, "damaged", None)
     if damaged is not None:
         lst = parse_damaged(damaged, cfg.network.n_esa)
@@ -234,6 +247,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--alpha", type=float, help="design at this fixed decay rate")
     p.add_argument("--time-limit", type=float, metavar="S",
                    help="seconds for the branch-and-bound searches (method C, a rotation)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="local processes for the alpha search's SDPs (default: one per core)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run the alpha search's SDPs on this Dask cluster")
     p.set_defaults(func=_cmd_design)
 
     q = subparsers.add_parser(

@@ -121,6 +121,8 @@ class DesignConfig(_Section):
     target_mu2: Positive | None = 0.4
     p_min_eig: Positive = 1e-7
     solver: Literal["auto", "CVXOPT", "CLARABEL", "SCS"] = "auto"
+    workers: int | None = Field(None, ge=1)
+    scheduler: str | None = None
     sca_max_iter: int = Field(50, ge=1, le=1000)
     sca_tol: Positive = 1e-2
 

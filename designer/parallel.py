@@ -25,7 +25,7 @@ from designer.exceptions import ExoUserError
 from designer.lmi import Synthesis
 from designer.model import Model
 
-__all__ = ["SynthesisTask", "map_problems", "run_synthesis", "sweep_alpha"]
+__all__ = ["SynthesisTask", "check_scheduler", "map_problems", "run_synthesis", "sweep_alpha"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -33,7 +33,8 @@ R = TypeVar("R")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _check_scheduler(address: str) -> None:
+def check_scheduler(address: str) -> None:
+    """Refuse, as a user error, anything that is not a Dask scheduler address."""
     if not address.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
         raise ExoUserError(
             f"--scheduler: {address!r} is not a Dask scheduler address; give it as "
@@ -98,7 +99,7 @@ def map_problems(
     """
     work = list(items)
     if scheduler is not None:
-        _check_scheduler(scheduler)
+        check_scheduler(scheduler)
         return _map_dask(fn, work, scheduler)
     n = (os.cpu_count() or 1) if workers is None else workers
     if n < 1:
