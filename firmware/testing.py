@@ -8,7 +8,6 @@ design.json contract (docs/design-json.md), hash included.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -16,16 +15,11 @@ import numpy as np
 import scipy.linalg as sla
 
 from designer.config import Config, load_config
+from designer.estimator import alpha_beta_gains
 from designer.model import build_model
 from firmware.design_io import canonical_hash
 
-__all__ = ["alpha_beta_gains", "fixture_design", "rehash", "variant_config", "write_fixture"]
-
-
-def alpha_beta_gains(bandwidth_hz: float, rate_hz: float) -> tuple[float, float]:
-    """Critically damped alpha-beta gains: both filter poles at exp(-2 pi f_b Ts)."""
-    theta = math.exp(-2 * math.pi * bandwidth_hz / rate_hz)
-    return 1 - theta**2, (1 - theta) ** 2
+__all__ = ["fixture_design", "rehash", "variant_config", "write_fixture"]
 
 
 def fixture_design(
@@ -61,7 +55,8 @@ def fixture_design(
     M[:n_x, :n_x] = m.A * Ts
     M[:n_x, n_x:] = m.Bu * Ts
     E = sla.expm(M)
-    a, b = alpha_beta_gains(cfg.firmware.estimator_bandwidth_hz, rate)
+    est = alpha_beta_gains(cfg.firmware.estimator_bandwidth_hz, rate)
+    a, b = est.alpha, est.beta
     act = cfg.actuator
     n_p = len(periods)
     doc: dict[str, Any] = {
