@@ -45,9 +45,11 @@ from designer.bnb import (
 )
 from designer.common_lyapunov import common_lyapunov_gains
 from designer.config import Config
+from designer.estimator import alpha_beta_gains
 from designer.exceptions import InfeasibleDesign
 from designer.lmi import Synthesis, disturbed_channels, synthesize
 from designer.model import Model
+from designer.sampled import augmented_loop, spectral_radius
 from designer.switching import PeriodGains, SwitchingReport, check_switching, simulate_schedule
 from designer.thermal import coil_power_W, periodic_rise_matrix, periodic_temperatures
 
@@ -62,6 +64,8 @@ __all__ = [
 Array = NDArray[np.float64]
 Progress = Callable[[str], None]
 DEFAULT_ALPHA = 0.1
+# A sampled loop this close to the unit circle is refused (as verification would).
+FIRMWARE_RADIUS_MAX = 1.0
 # Schedules rejected by the switching check before the search gives up.
 MAX_REJECTED_SCHEDULES = 12
 
@@ -186,6 +190,22 @@ def _heat_of(
     resp = np.linalg.solve(1j * omega * np.eye(model.n_x) - Acl, model.Bu[:, w] @ np.ones(w.sum()))
     peak = np.abs(syn.K @ resp) * amp
     return coil_power_W(np.where(gamma, peak, 0.0), cfg.actuator, th)
+
+
+def _firmware_radius(model: Model, cfg: Config, cand: Candidate) -> float:
+    """Spectral radius of the loop the firmware would run with this selection's gains.
+
+    A selection whose sampled loop (ZOH at the control rate, the alpha-beta estimator) is not
+    stable cannot be scheduled, whatever its continuous certificate says; verification would
+    refuse the design later, so it is left out of the search here.
+    """
+    ev = cand.evaluation
+    syn = ev.synthesis
+    if syn is None:
+        return math.inf
+    gains = alpha_beta_gains(cfg.firmware.estimator_bandwidth_hz, cfg.firmware.control_rate_hz)
+    canon = mask_to_gamma(ev.inputs, model.n_u)
+    return spectral_radius(augmented_loop(model, syn.K, canon, gains))
 
 
 def _image_perm(search: SelectionSearch, S: int) -> tuple[int, ...]:
@@ -526,7 +546,16 @@ def design_rotation(
                 break
             except _Deadline:
                 break
-            cands.append(_candidate(model, cfg, search, cost, S, ev))
+            cand = _candidate(model, cfg, search, cost, S, ev)
+            radius = _firmware_radius(model, cfg, cand)
+            if radius >= FIRMWARE_RADIUS_MAX:
+                log.append(f"selection {_esa_list(S)} left out: the firmware's sampled loop "
+                           f"(estimator, {cfg.firmware.control_rate_hz} Hz) has spectral "
+                           f"radius {radius:.6f}")
+                if progress is not None:
+                    progress(log[-1])
+                continue
+            cands.append(cand)
         if not cands and deadline is not None and time.perf_counter() >= deadline:
             raise InfeasibleDesign(
                 f"the time limit ({time_limit} s) ran out after {search.sdps} SDPs, before "
