@@ -152,14 +152,18 @@ def alpha_search(
         tasks = [(model, tuple(bool(v) for v in g), float(a), rho, u_max, p_min_eig, solver,
                   per_actuator) for a in grid]
         results = map_problems(_grid_point, tasks, scheduler=scheduler, workers=workers)
+        wall = time.perf_counter() - t0
         for k, s in enumerate(results):
             seen[float(grid[k])] = s
             records.append(s.record)
             if s.input_active:
                 active_below[0] = max(active_below[0], float(grid[k]))
             scores[k] = _score(s)
-        if progress is not None:
-            progress(f"alpha grid: {points} SDPs in parallel in {time.perf_counter() - t0:.2f} s")
+            if progress is not None:
+                state = f"mu = {s.mu:.6g}" if s.certified else f"not certified ({s.reason})"
+                progress(f"alpha {points - k}/{points}: {grid[k]:.6g} -> {state} "
+                         f"({s.record.wall_s:.2f} s solver; grid of {points} in parallel "
+                         f"{wall:.2f} s)")
     i = int(np.argmin(scores))
     cap = ""
     if np.isfinite(scores[i]) and refine_iter > 0:
