@@ -71,122 +71,33 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
  * The caller's starting value -2^15 * sum_j k[G j + h] cancels the offset exactly.
  * G = 4 keeps 16 accumulator bytes in registers (29 of the 30 allocatable ones), which is
  * why the functions are out of line: the caller's values are saved once, around it. */
-#define HAL_DOT2_STATE \
+/* x_j + 2^15 into xv, once per state for the G rows */
+#define HAL_DOT_LOAD_X \
     "ld %A[xv], X+\n\t" \
     "ld %B[xv], X+\n\t" \
-    "subi %B[xv], 0x80\n\t" /* x + 2^15 */ \
+    "subi %B[xv], 0x80\n\t"
+/* acc += k (next gain, signed) * xv (unsigned), the partial products added in place */
+#define HAL_DOT_MAC(acc) \
     "ld %A[kv], Z+\n\t" \
     "ld %B[kv], Z+\n\t" \
     "mul %A[kv], %A[xv]\n\t" \
     "movw %A[t], r0\n\t" \
     "mulsu %B[kv], %B[xv]\n\t" \
-    "add %A[a0], %A[t]\n\t" \
-    "adc %B[a0], %B[t]\n\t" \
-    "adc %C[a0], r0\n\t" \
-    "adc %D[a0], r1\n\t" \
+    "add %A[" #acc "], %A[t]\n\t" \
+    "adc %B[" #acc "], %B[t]\n\t" \
+    "adc %C[" #acc "], r0\n\t" \
+    "adc %D[" #acc "], r1\n\t" \
     "mulsu %B[kv], %A[xv]\n\t" \
-    "sbc %D[a0], %[z]\n\t" \
-    "add %B[a0], r0\n\t" \
-    "adc %C[a0], r1\n\t" \
-    "adc %D[a0], %[z]\n\t" \
+    "sbc %D[" #acc "], %[z]\n\t" \
+    "add %B[" #acc "], r0\n\t" \
+    "adc %C[" #acc "], r1\n\t" \
+    "adc %D[" #acc "], %[z]\n\t" \
     "mul %A[kv], %B[xv]\n\t" \
-    "add %B[a0], r0\n\t" \
-    "adc %C[a0], r1\n\t" \
-    "adc %D[a0], %[z]\n\t" \
-    "ld %A[kv], Z+\n\t" \
-    "ld %B[kv], Z+\n\t" \
-    "mul %A[kv], %A[xv]\n\t" \
-    "movw %A[t], r0\n\t" \
-    "mulsu %B[kv], %B[xv]\n\t" \
-    "add %A[a1], %A[t]\n\t" \
-    "adc %B[a1], %B[t]\n\t" \
-    "adc %C[a1], r0\n\t" \
-    "adc %D[a1], r1\n\t" \
-    "mulsu %B[kv], %A[xv]\n\t" \
-    "sbc %D[a1], %[z]\n\t" \
-    "add %B[a1], r0\n\t" \
-    "adc %C[a1], r1\n\t" \
-    "adc %D[a1], %[z]\n\t" \
-    "mul %A[kv], %B[xv]\n\t" \
-    "add %B[a1], r0\n\t" \
-    "adc %C[a1], r1\n\t" \
-    "adc %D[a1], %[z]\n\t"
-#define HAL_DOT4_STATE \
-    "ld %A[xv], X+\n\t" \
-    "ld %B[xv], X+\n\t" \
-    "subi %B[xv], 0x80\n\t" /* x + 2^15 */ \
-    "ld %A[kv], Z+\n\t" \
-    "ld %B[kv], Z+\n\t" \
-    "mul %A[kv], %A[xv]\n\t" \
-    "movw %A[t], r0\n\t" \
-    "mulsu %B[kv], %B[xv]\n\t" \
-    "add %A[a0], %A[t]\n\t" \
-    "adc %B[a0], %B[t]\n\t" \
-    "adc %C[a0], r0\n\t" \
-    "adc %D[a0], r1\n\t" \
-    "mulsu %B[kv], %A[xv]\n\t" \
-    "sbc %D[a0], %[z]\n\t" \
-    "add %B[a0], r0\n\t" \
-    "adc %C[a0], r1\n\t" \
-    "adc %D[a0], %[z]\n\t" \
-    "mul %A[kv], %B[xv]\n\t" \
-    "add %B[a0], r0\n\t" \
-    "adc %C[a0], r1\n\t" \
-    "adc %D[a0], %[z]\n\t" \
-    "ld %A[kv], Z+\n\t" \
-    "ld %B[kv], Z+\n\t" \
-    "mul %A[kv], %A[xv]\n\t" \
-    "movw %A[t], r0\n\t" \
-    "mulsu %B[kv], %B[xv]\n\t" \
-    "add %A[a1], %A[t]\n\t" \
-    "adc %B[a1], %B[t]\n\t" \
-    "adc %C[a1], r0\n\t" \
-    "adc %D[a1], r1\n\t" \
-    "mulsu %B[kv], %A[xv]\n\t" \
-    "sbc %D[a1], %[z]\n\t" \
-    "add %B[a1], r0\n\t" \
-    "adc %C[a1], r1\n\t" \
-    "adc %D[a1], %[z]\n\t" \
-    "mul %A[kv], %B[xv]\n\t" \
-    "add %B[a1], r0\n\t" \
-    "adc %C[a1], r1\n\t" \
-    "adc %D[a1], %[z]\n\t" \
-    "ld %A[kv], Z+\n\t" \
-    "ld %B[kv], Z+\n\t" \
-    "mul %A[kv], %A[xv]\n\t" \
-    "movw %A[t], r0\n\t" \
-    "mulsu %B[kv], %B[xv]\n\t" \
-    "add %A[a2], %A[t]\n\t" \
-    "adc %B[a2], %B[t]\n\t" \
-    "adc %C[a2], r0\n\t" \
-    "adc %D[a2], r1\n\t" \
-    "mulsu %B[kv], %A[xv]\n\t" \
-    "sbc %D[a2], %[z]\n\t" \
-    "add %B[a2], r0\n\t" \
-    "adc %C[a2], r1\n\t" \
-    "adc %D[a2], %[z]\n\t" \
-    "mul %A[kv], %B[xv]\n\t" \
-    "add %B[a2], r0\n\t" \
-    "adc %C[a2], r1\n\t" \
-    "adc %D[a2], %[z]\n\t" \
-    "ld %A[kv], Z+\n\t" \
-    "ld %B[kv], Z+\n\t" \
-    "mul %A[kv], %A[xv]\n\t" \
-    "movw %A[t], r0\n\t" \
-    "mulsu %B[kv], %B[xv]\n\t" \
-    "add %A[a3], %A[t]\n\t" \
-    "adc %B[a3], %B[t]\n\t" \
-    "adc %C[a3], r0\n\t" \
-    "adc %D[a3], r1\n\t" \
-    "mulsu %B[kv], %A[xv]\n\t" \
-    "sbc %D[a3], %[z]\n\t" \
-    "add %B[a3], r0\n\t" \
-    "adc %C[a3], r1\n\t" \
-    "adc %D[a3], %[z]\n\t" \
-    "mul %A[kv], %B[xv]\n\t" \
-    "add %B[a3], r0\n\t" \
-    "adc %C[a3], r1\n\t" \
-    "adc %D[a3], %[z]\n\t"
+    "add %B[" #acc "], r0\n\t" \
+    "adc %C[" #acc "], r1\n\t" \
+    "adc %D[" #acc "], %[z]\n\t"
+#define HAL_DOT2_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1)
+#define HAL_DOT4_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1) HAL_DOT_MAC(a2) HAL_DOT_MAC(a3)
 
 static __attribute__((noinline, unused)) void hal_dot2_i16(const int16_t *k, const int16_t *x,
                                                            int32_t *acc) {
@@ -229,6 +140,8 @@ static __attribute__((noinline, unused)) void hal_dot4_i16(const int16_t *k, con
 }
 #undef HAL_DOT2_STATE
 #undef HAL_DOT4_STATE
+#undef HAL_DOT_MAC
+#undef HAL_DOT_LOAD_X
 
 /* round(a * b / 2^16) for a signed, b unsigned: the estimator's rescaling.  avr-gcc calls
  * __usmulhisi3 and shifts a 32-bit value (~45 cycles); this is 4 multiplies, 21 cycles. */
