@@ -94,46 +94,9 @@ def _direct_dual_solve(prob: LmiProblem) -> tuple[SolverResult, Any, float, floa
     the dual objective as a bound on nu (inf when the dual is not usable) and the dual
     infeasibility CVXOPT reports.
     """
-    from cvxopt import matrix, solvers, spmatrix
+    from designer.solvers.cvxopt_conic import solve_with_duals
 
-    from designer.solvers.cvxopt_conic import OPTIONS, TOLERANCE, conic_blocks
-
-    t0 = time.perf_counter()
-    F, F0, nP, nY = conic_blocks(prob)
-    Gs = []
-    for Fk in F:
-        nvar, m, _ = Fk.shape
-        flat = Fk.reshape(nvar, m * m)
-        col, row = np.nonzero(flat)
-        Gs.append(spmatrix((-flat[col, row]).tolist(), row.tolist(), col.tolist(), (m * m, nvar)))
-    c = np.zeros(nP + nY + 1)
-    c[-1] = -1.0
-    try:
-        sol = solvers.sdp(matrix(c), Gs=Gs, hs=[matrix(np.ascontiguousarray(h)) for h in F0],
-                          kktsolver="chol", options=OPTIONS)
-    except (ValueError, ArithmeticError):
-        wall = time.perf_counter() - t0
-        return SolverResult(None, None, math.nan, "error", -1, TOLERANCE, wall, "CVXOPT"), \
-            None, math.inf, math.inf
-    wall = time.perf_counter() - t0
-    status = sol["status"] if sol["status"] in ("optimal", "unknown") else "unknown"
-    if sol["x"] is None:
-        return SolverResult(None, None, math.nan, status, int(sol["iterations"]), TOLERANCE,
-                            wall, "CVXOPT"), None, math.inf, math.inf
-    x = np.array(sol["x"]).ravel()
-    n, s_in = prob.n_x, prob.n_s
-    a, b = np.tril_indices(n)
-    P = np.zeros((n, n))
-    P[a, b] = x[:nP]
-    P[b, a] = x[:nP]
-    Y = x[nP:nP + nY].reshape(s_in, n)
-    res = SolverResult(P, Y, float(x[-1]), status, int(sol["iterations"]), TOLERANCE, wall,
-                       "CVXOPT")
-    dual_obj = sol.get("dual objective")
-    nu_dual = -float(dual_obj) if dual_obj is not None else math.inf
-    dinf = sol.get("dual infeasibility")
-    Z = np.array(sol["zs"][0]) if sol.get("zs") else None
-    return res, Z, nu_dual, float(dinf) if dinf is not None else math.inf
+    return solve_with_duals(prob)
 
 
 # A dual point is used for bounds only when CVXOPT reports it this nearly feasible (its

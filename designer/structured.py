@@ -32,6 +32,7 @@ The answer is certified whatever the solver said.  When no reduction applies and
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -101,8 +102,7 @@ def _solve_blocks(subs: list[Subsystem], alpha: float, u2: float, eps: float, *,
                            with_pmin=False)
         if not np.any(sub.W):
             # no disturbance reaches this block: nu is free here, only feasibility matters
-            data = type(data)(np.zeros_like(data.c), data.lmis, data.offsets, data.sizes,
-                              data.nu_index)
+            data = replace(data, c=np.zeros_like(data.c))
         res = solve_cvxopt(data)
         iters += max(res.iterations, 0)
         wall += res.wall_s

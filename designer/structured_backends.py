@@ -1,8 +1,8 @@
 """Hand the direct conic data of :mod:`designer.structured_conic` to CVXOPT.
 
 A thin adapter: it translates the LMIs into CVXOPT's cone format, calls ``conelp`` (with the
-sparse Schur-complement KKT solver of :mod:`designer.structured_kkt` by default) and reports
-what it said.  It never judges the point; the caller certifies it from P and K.
+Kronecker-factor Schur-complement KKT solver of :mod:`designer.structured_kkt` by default)
+and reports what it said.  It never judges the point; the caller certifies it from P and K.
 
 Measured and not kept: SCS on the same direct data needed 16,000-23,000 iterations and
 18-29 s at 32 states for eps 1e-5..1e-6 and its points failed the certificate (M not < 0);
@@ -11,6 +11,7 @@ SDPA (sdpa-python) took 5.6 s at 32 states, no faster than CVXOPT.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -37,38 +38,45 @@ class BackendResult:
     tolerance: float
     wall_s: float
     solver: str
+    z: Array | None = None  # the stacked dual of the cones, full column-major vec
+    dual_bound: float = math.inf  # -(dual objective): bounds nu above when the dual is feasible
+    dual_infeasibility: float = math.inf
 
 
-def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, kkt: str = "sparse") -> BackendResult:
+def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
+                 feastol: float = 1e-6, kkt: str = "kron") -> BackendResult:
     """Solve with ``cvxopt.solvers.conelp`` on the full-vec 's' cone format.
 
     Parameters
     ----------
     data : ConicData
-    tol : float
-        abstol and feastol (reltol is 1e-6, as in the cvxpy adapter).
-    kkt : {"sparse", "chol"}
-        "sparse": the Schur complement from the sparse LMI data
+    tol, reltol : float
+        CVXOPT's absolute and relative gap tolerances.
+    feastol : float
+        Its feasibility tolerance.  Measured at 32 and 64 states: the residuals reach 1e-6
+        in 23-24 iterations, after which rounding in the Newton steps stalls them near 1e-7
+        for as many iterations again without changing mu; the certificate, not the solver's
+        residual, decides what the point is worth.
+    kkt : {"kron", "chol"}
+        "kron": the Schur complement from the LMIs' Kronecker factors
         (:mod:`designer.structured_kkt`); "chol": CVXOPT's own dense KKT solver.
     """
     import cvxopt
     from cvxopt import solvers
 
-    from designer.structured_kkt import sparse_schur_kktsolver
+    from designer.structured_kkt import kron_schur_kktsolver
 
+    if kkt not in ("kron", "chol"):
+        raise ValueError(f"solve_cvxopt: kkt must be 'kron' or 'chol', got {kkt!r}")
     G = sp.vstack([-lmi.F for lmi in data.lmis], format="coo")
     h = np.concatenate([lmi.F0 for lmi in data.lmis])
     Gc = cvxopt.spmatrix(G.data.tolist(), G.row.tolist(), G.col.tolist(), size=G.shape)
     dims = {"l": 0, "q": [], "s": [lmi.k for lmi in data.lmis]}
-    # the sparse KKT solver's Newton steps floor the dual residual near 1e-7 (it forms H as
-    # a product, not a Gram), so it stops at feasibility 1e-6: the certificate, not the
-    # solver's residual, decides what the point is worth
-    feastol = max(tol, 1e-6) if kkt == "sparse" else tol
-    opts = {"show_progress": False, "abstol": tol, "reltol": 1e-6, "feastol": feastol,
+    opts = {"show_progress": False, "abstol": tol, "reltol": reltol, "feastol": feastol,
             "maxiters": 60}
     kktsolver: Any = "chol"
-    if kkt == "sparse":
-        kktsolver = sparse_schur_kktsolver([(-lmi.F).tocsc() for lmi in data.lmis], dims["s"])
+    if kkt == "kron":
+        kktsolver = kron_schur_kktsolver(data.lmis, data.variables, data.m)
     t0 = time.perf_counter()
     try:
         # one BLAS thread: measured 90-260x faster Cholesky on this shared 2-core machine
@@ -78,10 +86,13 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, kkt: str = "sparse") -> 
                                  kktsolver=kktsolver, options=opts)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         return BackendResult(None, f"error: {exc}", -1, feastol, time.perf_counter() - t0,
-                             "CVXOPT-direct")
+                             "CVXOPT-kron")
     wall = time.perf_counter() - t0
     status = {"optimal": "optimal", "unknown": "unknown", "primal infeasible": "infeasible",
               "dual infeasible": "unbounded"}.get(sol["status"], "unknown")
     x = None if sol["x"] is None else np.array(sol["x"]).ravel()
-    return BackendResult(x, status, int(sol["iterations"]), feastol, wall, "CVXOPT-direct")
-
+    z = None if sol["z"] is None else np.array(sol["z"]).ravel()
+    dual_obj, dinf = sol.get("dual objective"), sol.get("dual infeasibility")
+    return BackendResult(x, status, int(sol["iterations"]), feastol, wall, "CVXOPT-kron", z,
+                         -float(dual_obj) if dual_obj is not None else math.inf,
+                         float(dinf) if dinf is not None else math.inf)

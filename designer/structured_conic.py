@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["ConicData", "Lmi", "Subsystem", "build_conic", "split_solution"]
+__all__ = ["ConicData", "KronTerm", "Lmi", "Subsystem", "Variable", "build_conic", "split_solution"]
 
 Array = NDArray[np.float64]
 Sparse = sp.csc_matrix
@@ -64,13 +64,63 @@ class Subsystem:
 
 
 @dataclass(frozen=True)
+class Variable:
+    """A matrix variable's place in x: ``rows x cols`` entries from ``start``.
+
+    A symmetric one (P) stores its lower triangle column by column; a general one (Y) its
+    column-major vec.
+    """
+
+    start: int
+    rows: int
+    cols: int
+    symmetric: bool
+
+    @property
+    def count(self) -> int:
+        return self.rows * (self.rows + 1) // 2 if self.symmetric else self.rows * self.cols
+
+
+@dataclass(frozen=True)
+class KronTerm:
+    """The part sym(L X R') = L X R' + R X' L' of an LMI that variable ``var`` contributes.
+
+    ``L`` is (k, rows of X), ``R`` is (k, cols of X); :mod:`designer.structured_kkt` forms the
+    Schur complement from these factors instead of from the sparse map.
+    """
+
+    var: int
+    L: Array
+    R: Array
+
+
+@dataclass(frozen=True)
 class Lmi:
-    """One LMI F0 + F x >= 0 of size ``k``: ``F`` is (k*k, m) sparse, ``F0`` is (k*k,)."""
+    """One LMI F0 + F x >= 0 of size ``k``: ``F`` is (k*k, m) sparse, ``F0`` is (k*k,).
+
+    ``terms`` describe the same map for the matrix variables as Kronecker factors; the
+    columns of x no term covers (nu) are read from ``F``.
+    """
 
     name: str
     k: int
     F: Sparse
     F0: Array
+    terms: tuple[KronTerm, ...] = ()
+    scale: float = 1.0  # the LMI is stored multiplied by this; its multiplier divided by it
+
+    def normalised(self) -> Lmi:
+        """The same LMI divided by its largest coefficient.
+
+        Why: the decay LMI carries A (entries ~1e2 after state scaling) and W W'/alpha while
+        the output LMI carries ones; at these relative scales the Newton steps near the
+        optimum lost enough accuracy that CVXOPT stalled at dual residuals 1e-5..4e-4 on most
+        proper subsets of the paper's network (measured), and with every LMI divided by its
+        largest coefficient all of them converged in 20-32 iterations to 1e-9..1e-7.
+        """
+        c = 1.0 / float(abs(self.F).max())
+        terms = tuple(KronTerm(t.var, c * t.L, t.R) for t in self.terms)
+        return Lmi(self.name, self.k, (c * self.F).tocsc(), c * self.F0, terms, c * self.scale)
 
 
 @dataclass(frozen=True)
@@ -82,6 +132,7 @@ class ConicData:
     offsets: list[tuple[int, int, int]]  # (P start, Y start, end) per subsystem
     sizes: list[tuple[int, int]]  # (n, s) per subsystem
     nu_index: int
+    variables: tuple[Variable, ...] = ()
 
     @property
     def m(self) -> int:
@@ -145,6 +196,8 @@ def build_conic(
     p_min_eig: float,
     with_input: bool,
     with_pmin: bool = True,
+    per_actuator: bool = False,
+    fold_pmin: bool = False,
 ) -> ConicData:
     """The conic data of the SDP for ``subsystems`` sharing one nu.
 
@@ -160,12 +213,19 @@ def build_conic(
         eps of P_i >= eps I.
     with_input, with_pmin : bool
         Whether the input LMI and the P >= eps I LMI are imposed.
+    per_actuator : bool
+        One input LMI [(u^2/rho^2) P, Y_j'; Y_j, nu] >= 0 per input row j (|u_j| <= u_max)
+        instead of the joint one (||u||_2 <= u_max).
+    fold_pmin : bool
+        Impose P >= eps I inside the output LMI, as [P - eps I, G'; G, I] >= 0, instead of
+        as a block of its own: one LMI fewer, and stricter only by eps (P >= G'G + eps I).
 
     Returns
     -------
     ConicData
     """
     offsets: list[tuple[int, int, int]] = []
+    variables: list[Variable] = []
     pos = 0
     for sub in subsystems:
         n, s = sub.n, sub.s
@@ -173,24 +233,31 @@ def build_conic(
         y0 = p0 + n * (n + 1) // 2
         pos = y0 + s * n
         offsets.append((p0, y0, pos))
+        variables.append(Variable(p0, n, n, True))
+        variables.append(Variable(y0, s, n, False))
     nu_index = pos
     m = pos + 1
     lmis: list[Lmi] = []
     for idx, (sub, (p0, y0, _)) in enumerate(zip(subsystems, offsets, strict=True)):
         n, s = sub.n, sub.s
+        vP, vY = 2 * idx, 2 * idx + 1
         Dup = _duplication(n)
         In = sp.identity(n, format="csc")
-        Aa = sp.csc_matrix(sub.A + 0.5 * alpha * np.eye(n))
+        eye = np.eye(n)
+        Aa = sub.A + 0.5 * alpha * eye
         Tn = _commutation(n, n)
         # decay: -(Aa P + P Aa' - B Y - Y'B' + nu/alpha W W')
-        lyap = (sp.kron(In, Aa) + sp.kron(Aa, In)) @ Dup
+        lyap = (sp.kron(In, sp.csc_matrix(Aa)) + sp.kron(sp.csc_matrix(Aa), In)) @ Dup
         blocks: list[tuple[Sparse, int]] = [(-lyap, p0)]
+        terms = [KronTerm(vP, -Aa, eye)]
         if s:
             BY = sp.kron(In, sp.csc_matrix(sub.B))
             blocks.append(((BY + Tn @ BY).tocsc(), y0))
+            terms.append(KronTerm(vY, sub.B, eye))
         WW = sub.W @ sub.W.T
         blocks.append((sp.csc_matrix(-_vec(WW)[:, None] / alpha), nu_index))
-        lmis.append(Lmi(f"decay[{idx}]", n, _place(blocks, m, n * n), np.zeros(n * n)))
+        lmis.append(Lmi(f"decay[{idx}]", n, _place(blocks, m, n * n), np.zeros(n * n),
+                        tuple(terms)))
         # output: [P, G'; G, I] with G = C P - D Y
         r = sub.C.shape[0]
         k = n + r
@@ -201,27 +268,49 @@ def build_conic(
         G_P = sp.kron(In, sp.csc_matrix(sub.C)) @ Dup
         F_P = E11 @ Dup + (E21 + E12 @ Tg) @ G_P
         blocks = [(F_P.tocsc(), p0)]
+        J1, J2 = np.eye(k)[:, :n], np.eye(k)[:, n:]
+        terms = [KronTerm(vP, 0.5 * J1 + J2 @ sub.C, J1)]
         if s:
             G_Y = -sp.kron(In, sp.csc_matrix(sub.D))
             blocks.append((((E21 + E12 @ Tg) @ G_Y).tocsc(), y0))
+            terms.append(KronTerm(vY, -J2 @ sub.D, J1))
         F0 = _embed(k, n, n, r, r) @ _vec(np.eye(r))
-        lmis.append(Lmi(f"output[{idx}]", k, _place(blocks, m, k * k), F0))
+        if fold_pmin:
+            F0 = F0 - p_min_eig * (E11 @ _vec(eye))
+        lmis.append(Lmi(f"output[{idx}]", k, _place(blocks, m, k * k), F0, tuple(terms)))
         if with_input and s:
-            k = n + s
-            E11 = _embed(k, 0, 0, n, n)
-            E21 = _embed(k, n, 0, s, n)
-            E12 = _embed(k, 0, n, n, s)
-            Ty = _commutation(s, n)
-            blocks = [((u2_over_rho2 * E11 @ Dup).tocsc(), p0), ((E21 + E12 @ Ty).tocsc(), y0)]
-            blocks.append((sp.csc_matrix(_embed(k, n, n, s, s) @ _vec(np.eye(s))[:, None]),
-                           nu_index))
-            lmis.append(Lmi(f"input[{idx}]", k, _place(blocks, m, k * k), np.zeros(k * k)))
+            lmis.extend(_input_lmis(idx, n, s, p0, y0, vP, vY, nu_index, m, Dup,
+                                    u2_over_rho2, per_actuator))
         if with_pmin:
             lmis.append(Lmi(f"pmin[{idx}]", n, _place([(Dup, p0)], m, n * n),
-                            -p_min_eig * _vec(np.eye(n))))
+                            -p_min_eig * _vec(eye), (KronTerm(vP, 0.5 * eye, eye),)))
     c = np.zeros(m)
     c[nu_index] = -1.0
-    return ConicData(c, lmis, offsets, [(s.n, s.s) for s in subsystems], nu_index)
+    return ConicData(c, [lmi.normalised() for lmi in lmis], offsets,
+                     [(s.n, s.s) for s in subsystems], nu_index, tuple(variables))
+
+
+def _input_lmis(idx: int, n: int, s: int, p0: int, y0: int, vP: int, vY: int, nu_index: int,
+                m: int, Dup: Sparse, u2: float, per_actuator: bool) -> list[Lmi]:
+    """[(u^2/rho^2) P, Z'; Z, nu I] >= 0 with Z = Y (joint) or Z = Y_j (one per input row)."""
+    rows = [np.arange(s)] if not per_actuator else [np.array([j]) for j in range(s)]
+    out: list[Lmi] = []
+    for sel in rows:
+        q = sel.size
+        k = n + q
+        E11 = _embed(k, 0, 0, n, n)
+        E21 = _embed(k, n, 0, q, n)
+        E12 = _embed(k, 0, n, n, q)
+        Tz = _commutation(q, n)
+        Pick = np.eye(s)[sel]  # Z = Pick Y
+        pick_vec = sp.kron(sp.identity(n, format="csc"), sp.csc_matrix(Pick))
+        blocks = [((u2 * E11 @ Dup).tocsc(), p0), (((E21 + E12 @ Tz) @ pick_vec).tocsc(), y0),
+                  (sp.csc_matrix(_embed(k, n, n, q, q) @ _vec(np.eye(q))[:, None]), nu_index)]
+        J1, J2 = np.eye(k)[:, :n], np.eye(k)[:, n:]
+        terms = (KronTerm(vP, 0.5 * u2 * J1, J1), KronTerm(vY, J2 @ Pick, J1))
+        name = f"input[{idx}]" if not per_actuator else f"input[{idx}][{int(sel[0])}]"
+        out.append(Lmi(name, k, _place(blocks, m, k * k), np.zeros(k * k), terms))
+    return out
 
 
 def split_solution(data: ConicData, x: Array) -> tuple[list[Array], list[Array], float]:

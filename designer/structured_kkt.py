@@ -1,82 +1,205 @@
-"""A KKT solver for CVXOPT's ``conelp`` that forms the Schur complement from sparse LMI data.
+"""A KKT solver for CVXOPT's ``conelp`` that forms the Schur complement from Kronecker factors.
 
 CVXOPT's interior-point method is kept as it is; only the linear algebra of its Newton step
 is replaced, through the ``kktsolver`` hook CVXOPT documents for exploiting structure.
-Why: for an SDP with m variables and LMI blocks of size k, CVXOPT's default ``chol`` solver
-scales every column of G densely and then forms H = G' W^-1 W^-T G with a dense rank-k^2
-update (``syrk``), ~ m^2 k^2 / 2 flops per iteration: measured 57 % of the generic solve at
-64 states, plus 18 % of Python-level loops around it.  Here every variable touches only a
-handful of entries of each LMI (A is banded, B has two entries per column), so
+Why: for an SDP with m variables and LMI blocks of size k, CVXOPT's ``chol`` solver scales
+every column of G densely and forms H = G' W^-1 W^-T G with a rank-k^2 update, ~ m^2 k^2 / 2
+flops per iteration (measured 57 % of the generic solve at 64 states), and a sparse-G variant
+still builds vec(V X V) for every column, m k^3.  Every LMI here is a sum of symmetrised
+Kronecker terms, sym(L X R') with X = P or Y (:class:`designer.structured_conic.KronTerm`),
+and for such terms the Schur complement has a closed form.  With V = rti rti' the scaling of
+an LMI, E = e_i e_j', F = e_r e_s':
 
-    H = sum_k G_k' vec(V_k mat(G_k) V_k),     V_k = rti_k rti_k'
+    <sym(L_t E R_t'), V sym(L_u F R_u') V> = 2 (W1[j,s] W2[i,r] + W3[j,r] W4[i,s]),
+    W1 = R_t' V R_u,  W2 = L_t' V L_u,  W3 = R_t' V L_u,  W4 = L_t' V R_u.
 
-is a sparse (m x k^2) times dense (k^2 x m) product, ~ nnz(G_k) m flops; the dense
-intermediate vec(V X V) costs m k^3 (the same as CVXOPT's scaling) and is built in column
-chunks to bound memory.  The Newton equations are then solved by a dense Cholesky of H.
-Only problems with semidefinite cones and no equality constraints are handled (ours).
+(Expand the trace of the product of the two symmetrised sums; the two mixed terms equal the
+two pure ones by transposition.)  So H costs O(k^2 n) for the W's plus O(m^2) for the
+entries, a C loop (:mod:`designer.native`), instead of O(m k^3): 8-15x less per Newton step
+at 32-64 states.  The few variables no term describes (nu) take their columns of H from the
+sparse map.  The Newton equations are then solved by a dense Cholesky of H, refined against
+the exact operator.  Only semidefinite cones and no equality constraints are handled (ours).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import ctypes
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["CHUNK_BYTES", "REFINE_STEPS", "sparse_schur_kktsolver"]
+from designer.native import ExoVar, kron_library
+from designer.structured_conic import Lmi, Variable
+
+__all__ = ["REFINE_STEPS", "kron_schur_kktsolver", "schur_complement"]
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int32]
 
-# Memory for one chunk of the dense intermediate vec(V X V) (k^2 rows, some columns).
-CHUNK_BYTES = 128 * 2**20
-# Iterative refinement steps per Newton solve: H is formed as a product, so near the optimum
-# its Cholesky is only accurate to cond(H) * eps; one or two cheap steps (O(nnz(G) + k^3))
-# against the exact operator restore the accuracy CVXOPT's stopping test needs.
-REFINE_STEPS = 2
-
-
-def _sym_from_lower(v: Array, k: int) -> Array:
-    """The symmetric matrix whose lower triangle is stored in the column-major vec ``v``."""
-    M = v.reshape((k, k), order="F")
-    L = np.tril(M)
-    return L + np.tril(M, -1).T
+# Iterative refinement steps per Newton solve: near the optimum H's Cholesky is only accurate
+# to cond(H) * eps; one or two cheap steps (O(nnz(G) + k^3)) against the exact operator
+# restore the accuracy CVXOPT's stopping test needs.
+REFINE_STEPS = 1
 
 
-def _stacked_blocks(Gk: sp.csc_matrix, k: int, cols: slice) -> sp.csr_matrix:
-    """[X_1; X_2; ...] (k*ncols x k), X_j = mat(G_j) for the columns in ``cols``; fixed data."""
-    sub = Gk[:, cols].tocoo()
-    nc = sub.shape[1]
-    a, b = sub.row % k, sub.row // k
-    return sp.csr_matrix((sub.data, (sub.col * k + a, b)), shape=(k * nc, k))
+@dataclass(frozen=True)
+class _Entries:
+    """Where each entry of a variable sits in its matrix, in both orientations if symmetric."""
+
+    var: Variable
+    i1: IntArray
+    j1: IntArray
+    i2: IntArray
+    j2: IntArray
+    w2: Array | None  # 1.0 where the second orientation exists (off-diagonal of P)
+
+    @classmethod
+    def of(cls, var: Variable) -> _Entries:
+        if var.symmetric:
+            cols, rows = np.triu_indices(var.rows)  # lower triangle, column by column
+            i1, j1 = rows.astype(np.int32), cols.astype(np.int32)
+            return cls(var, i1, j1, j1.copy(), i1.copy(), (rows != cols).astype(float))
+        e = np.arange(var.count)
+        i1, j1 = (e % var.rows).astype(np.int32), (e // var.rows).astype(np.int32)
+        return cls(var, i1, j1, i1, j1, None)
+
+    def struct(self) -> ExoVar:
+        def ip(a: IntArray) -> Any:
+            return a.ctypes.data_as(ctypes.POINTER(ctypes.c_int))
+
+        w2 = None if self.w2 is None else self.w2.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        return ExoVar(self.var.count, ip(self.i1), ip(self.j1), ip(self.i2), ip(self.j2), w2)
 
 
-def _vxv_rows(Xstack: sp.csr_matrix, V: Array) -> Array:
-    """vec(V X_j V) for the stacked X_j, as the rows of a dense (ncols, k^2) array.
+def _pair_numpy(t: _Entries, u: _Entries, W: tuple[Array, Array, Array, Array],
+                lower_only: bool) -> Array:
+    """The block exo_kron_pair accumulates, in numpy (used without a C compiler)."""
+    W1, W2, W3, W4 = W
 
-    X_j and V are symmetric, so V X_j V is too and its row-major flattening is its
-    column-major vec: the batched product comes out in the layout needed, without copies.
+    def f(i: IntArray, j: IntArray, r: IntArray, s: IntArray) -> Array:
+        return W1[j][:, s] * W2[i][:, r] + W3[j][:, r] * W4[i][:, s]
+
+    out = f(t.i1, t.j1, u.i1, u.j1)
+    if u.w2 is not None:
+        out += f(t.i1, t.j1, u.i2, u.j2) * u.w2[None, :]
+    if t.w2 is not None:
+        second = f(t.i2, t.j2, u.i1, u.j1)
+        if u.w2 is not None:
+            second += f(t.i2, t.j2, u.i2, u.j2) * u.w2[None, :]
+        out += t.w2[:, None] * second
+    out *= 2.0
+    return np.tril(out) if lower_only else out
+
+
+def _pointer(a: Array) -> Any:
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+class _SchurBuilder:
+    """Forms the lower triangle of H = sum_k G_k' (V_k kron V_k) G_k for one problem."""
+
+    def __init__(self, lmis: Sequence[Lmi], variables: Sequence[Variable], m: int,
+                 native: bool = True) -> None:
+        self.lmis = list(lmis)
+        self.m = m
+        self.entries = [_Entries.of(v) for v in variables]
+        self.structs = [e.struct() for e in self.entries]
+        covered = np.zeros(m, dtype=bool)
+        for v in variables:
+            covered[v.start:v.start + v.count] = True
+        self.loose = np.flatnonzero(~covered)  # columns read from the sparse map (nu)
+        self.loose_cols = [lmi.F[:, self.loose].toarray() for lmi in self.lmis]
+        self.lib = kron_library() if native else None
+
+    def _accumulate(self, H: Array, t: int, u: int, W: tuple[Array, Array, Array, Array]) -> None:
+        et, eu = self.entries[t], self.entries[u]
+        r0, c0 = et.var.start, eu.var.start
+        lower_only = t == u
+        if self.lib is None:
+            H[r0:r0 + et.var.count, c0:c0 + eu.var.count] += _pair_numpy(et, eu, W, lower_only)
+            return
+        W = tuple(np.ascontiguousarray(w) for w in W)  # type: ignore[assignment]
+        block = H[r0:, c0:]  # a view: the kernel writes through its first element's address
+        self.lib.exo_kron_pair(
+            ctypes.byref(self.structs[t]), ctypes.byref(self.structs[u]),
+            _pointer(W[0]), W[0].shape[1], _pointer(W[1]), W[1].shape[1],
+            _pointer(W[2]), W[2].shape[1], _pointer(W[3]), W[3].shape[1],
+            int(lower_only), _pointer(block), self.m)
+
+    def _loose_part(self, H: Array, rtis: Sequence[Array]) -> None:
+        """Rows and columns of the loose variables, each a fixed matrix N_c of every LMI.
+
+        <sym(L E R'), V N V> = 2 (L' V N V R)[i, j], evaluated as (rti'L)'(rti' N rti)(rti'R)
+        for the same reason as the W's; loose-loose entries are <rti'N rti, rti'N' rti>.
+        """
+        for col_idx, c in enumerate(self.loose):
+            h = np.zeros(self.m)
+            for lmi, cols, R in zip(self.lmis, self.loose_cols, rtis, strict=True):
+                Nc = cols[:, col_idx].reshape((lmi.k, lmi.k), order="F")
+                if not Nc.any():
+                    continue
+                Sc = R.T @ Nc @ R
+                for term in lmi.terms:
+                    e = self.entries[term.var]
+                    M = 2.0 * (R.T @ term.L).T @ Sc @ (R.T @ term.R)
+                    vals = M[e.i1, e.j1]
+                    if e.w2 is not None:
+                        vals = vals + e.w2 * M[e.i2, e.j2]
+                    h[e.var.start:e.var.start + e.var.count] += vals
+                for col_jdx, d in enumerate(self.loose):
+                    Nd = cols[:, col_jdx].reshape((lmi.k, lmi.k), order="F")
+                    h[d] += float(np.sum(Sc * (R.T @ Nd @ R)))
+            H[c, :] = h
+            H[:, c] = h
+
+    def build(self, rtis: Sequence[Array]) -> Array:
+        """H for the scalings V_k = rti_k rti_k'.
+
+        The W's are formed as products of the scaled factors rti' L and rti' R, not through
+        V: near the optimum V's eigenvalues spread over 20 decades, and going through V
+        rounds away the small directions that the Newton step needs (measured: the solver
+        then stalls at dual residual 1e-4 on small networks that CVXOPT's Gram form solves).
+        """
+        H = np.zeros((self.m, self.m))
+        for lmi, R in zip(self.lmis, rtis, strict=True):
+            SL = [R.T @ term.L for term in lmi.terms]
+            SR = [R.T @ term.R for term in lmi.terms]
+            for a, ta in enumerate(lmi.terms):
+                for b, tb in enumerate(lmi.terms):
+                    if self.entries[ta.var].var.start < self.entries[tb.var].var.start:
+                        continue  # the lower triangle only: t's rows at or below u's
+                    W = (SR[a].T @ SR[b], SL[a].T @ SL[b], SR[a].T @ SL[b], SL[a].T @ SR[b])
+                    self._accumulate(H, ta.var, tb.var, W)
+        self._loose_part(H, rtis)
+        return H
+
+
+def schur_complement(lmis: Sequence[Lmi], variables: Sequence[Variable], m: int,
+                     rtis: Sequence[Array], native: bool = True) -> Array:
+    """H = sum_k F_k' (V_k kron V_k) F_k with V_k = rti_k rti_k', lower triangle filled.
+
+    For tests and benchmarks; ``native=False`` uses the numpy formulation of the kernel.
     """
-    k = V.shape[0]
-    nc = Xstack.shape[0] // k
-    XV = np.asarray(Xstack @ V).reshape(nc, k, k)
-    return np.matmul(V, XV).reshape(nc, k * k)
+    return _SchurBuilder(lmis, variables, m, native).build(rtis)
 
 
-def sparse_schur_kktsolver(
-    G_blocks: list[sp.csc_matrix], sizes: list[int]
+def kron_schur_kktsolver(
+    lmis: Sequence[Lmi], variables: Sequence[Variable], m: int
 ) -> Callable[[dict[str, Any]], Callable[[Any, Any, Any], None]]:
     """The ``kktsolver`` argument of ``cvxopt.solvers.conelp`` for s-cones only.
 
     Parameters
     ----------
-    G_blocks : list of scipy.sparse.csc_matrix
-        G split by cone: block k is (sizes[k]**2, m), rows the column-major vec of a
-        symmetric matrix (both triangles filled), exactly the rows passed to conelp.
-    sizes : list of int
-        dims['s'].
+    lmis : sequence of Lmi
+        The cones, in the order of dims['s'] (G = -F stacked, h = F0 stacked).
+    variables : sequence of Variable
+        The matrix variables the LMIs' Kronecker terms refer to.
+    m : int
+        Number of scalar variables.
 
     Returns
     -------
@@ -85,39 +208,31 @@ def sparse_schur_kktsolver(
         side (bx, by, bz), on exit (ux, uy, W uz) of
         [0, G'; G, -W'W] [ux; uz] = [bx; bz].
     """
+    builder = _SchurBuilder(lmis, variables, m)
+    G_blocks = [(-lmi.F).tocsc() for lmi in lmis]
     GT = [Gk.T.tocsr() for Gk in G_blocks]
-    m = G_blocks[0].shape[1]
-    # the column chunks of each block and their stacked k x k pieces, built once
-    chunks: list[list[tuple[slice, sp.csr_matrix]]] = []
-    for Gk, k in zip(G_blocks, sizes, strict=True):
-        step = max(1, int(CHUNK_BYTES // (8 * k * k)))
-        cols = [slice(a, min(m, a + step)) for a in range(0, m, step)]
-        chunks.append([(c, _stacked_blocks(Gk, k, c)) for c in cols])
+    sizes = [lmi.k for lmi in lmis]
 
     def factor(W: dict[str, Any]) -> Callable[[Any, Any, Any], None]:
         rti = [np.array(r) for r in W["rti"]]
         Vs = [R @ R.T for R in rti]
-        H = np.zeros((m, m))
-        for GkT, V, pieces in zip(GT, Vs, chunks, strict=True):
-            for cols, Xstack in pieces:
-                H[:, cols] += GkT @ _vxv_rows(Xstack, V).T
-        H = 0.5 * (H + H.T)
-        chol = _robust_cholesky(H)
+        chol = _robust_cholesky(builder.build(rti))
 
         def _apply_h(v: Array) -> Array:
+            # through the factors, as a Gram: going through V = rti rti' rounds away the
+            # small directions (measured: refinement through V made the solver stall)
             out = np.zeros(m)
-            for Gk, GkT, V, k in zip(G_blocks, GT, Vs, sizes, strict=True):
+            for Gk, GkT, R, k in zip(G_blocks, GT, rti, sizes, strict=True):
                 Mk = (Gk @ v).reshape((k, k), order="F")
-                out += GkT @ (V @ Mk @ V).reshape(-1, order="F")
+                out += GkT @ (R @ (R.T @ Mk @ R) @ R.T).reshape(-1, order="F")
             return out
 
         def solve(x: Any, y: Any, z: Any) -> None:
             zbuf, xbuf = _view(z), _view(x)
             zv = zbuf.copy()
-            bx = xbuf.copy()
+            rhs = xbuf.copy()
             Zs = []
             off = 0
-            rhs = bx.copy()
             for GkT, V, k in zip(GT, Vs, sizes, strict=True):
                 Zk = _sym_from_lower(zv[off:off + k * k], k)
                 Zs.append(Zk)
@@ -125,7 +240,6 @@ def sparse_schur_kktsolver(
                 off += k * k
             ux = sla.cho_solve(chol, rhs, check_finite=False)
             for _ in range(REFINE_STEPS):
-                # iterative refinement against the exact operator H v = sum G'(V (G v) V)
                 res = rhs - _apply_h(ux)
                 ux = ux + sla.cho_solve(chol, res, check_finite=False)
             out = np.empty_like(zv)
@@ -142,21 +256,25 @@ def sparse_schur_kktsolver(
     return factor
 
 
-def _robust_cholesky(H: Array) -> tuple[Array, bool]:
-    """Cholesky of H; near the optimum H loses definiteness to rounding, so shift it slightly.
+def _sym_from_lower(v: Array, k: int) -> Array:
+    """The symmetric matrix whose lower triangle is stored in the column-major vec ``v``."""
+    M = v.reshape((k, k), order="F")
+    L = np.tril(M)
+    return L + np.tril(M, -1).T
 
-    H = G'(V x V)G is formed as a product, not as a Gram S'S, so rounding can make a nearly
-    singular H indefinite.  A diagonal shift of 1e-14..1e-8 of its mean diagonal is an
-    inexact Newton step, which the interior point tolerates; the certificate does not depend
-    on it.  When even that fails, ArithmeticError tells CVXOPT to stop at the last iterate.
+
+def _robust_cholesky(H: Array) -> tuple[Array, bool]:
+    """Cholesky of H (lower triangle read); near the optimum rounding can make it indefinite.
+
+    A diagonal shift of 1e-14..1e-8 of its mean diagonal is an inexact Newton step, which the
+    interior point tolerates; the certificate does not depend on it.  When even that fails,
+    ArithmeticError tells CVXOPT to stop at the last iterate.
     """
-    shift = 0.0
     base = float(np.trace(H)) / H.shape[0]
     for rel in (0.0, 1e-14, 1e-12, 1e-10, 1e-8):
-        shift = rel * base
         try:
-            return sla.cho_factor(H + shift * np.eye(H.shape[0]) if shift else H, lower=True,
-                                  check_finite=False)
+            shifted = H + rel * base * np.eye(H.shape[0]) if rel else H
+            return sla.cho_factor(shifted, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
             continue
     raise ArithmeticError("Schur complement is not positive definite")
@@ -165,3 +283,4 @@ def _robust_cholesky(H: Array) -> tuple[Array, bool]:
 def _view(v: Any) -> Array:
     """A writable numpy view of a dense CVXOPT column (no copy: this runs every Newton step)."""
     return np.frombuffer(memoryview(v), dtype=float)
+

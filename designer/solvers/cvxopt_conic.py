@@ -1,36 +1,36 @@
 """CVXOPT called directly on the conic form of the inner SDP, without a modelling layer.
 
 cvxpy's canonicalisation of this problem costs about as much as the solve itself, and its
-CVXOPT path needs the slow "robust" KKT solver; building the matrices of
-
-    minimise -nu  s.t.  h_k - G_k x  in S_+   (one block per LMI)
-
-once from the basis of (P, Y, nu) and calling ``cvxopt.solvers.sdp`` was measured faster
-(``bench/solvers.py``).  The variable is x = [vech(P), vec_rows(Y), nu]; each LMI is written
-F_k(x) = F_k0 + sum_i x_i F_ki >= 0, so G_k's columns are -vec(F_ki) and h_k = F_k0.
+CVXOPT path needs the slow "robust" KKT solver.  The LMIs are built once as sparse conic data
+with their Kronecker factors (:func:`designer.structured_conic.build_conic`, P's floor folded
+into the output LMI) and handed to ``cvxopt.solvers.conelp`` with the Schur-complement KKT
+solver of :mod:`designer.structured_kkt`; measured against CVXOPT's own dense ``chol`` KKT
+solver on the paper's example (32 states) in ``bench/solvers.py``.
 """
 
 from __future__ import annotations
 
 import importlib.util
-import time
+import math
 
 import numpy as np
 from numpy.typing import NDArray
 
 from designer.solvers.base import LmiProblem, SolverResult
 
-__all__ = ["STATUS_MAP", "conic_blocks", "is_installed", "name", "solve", "to_cvxopt_sparse"]
+__all__ = ["OPTIONS", "STATUS_MAP", "is_installed", "name", "solve", "solve_with_duals",
+           "to_cvxopt_sparse"]
 
 Array = NDArray[np.float64]
 
-TOLERANCE = 1e-8
+TOLERANCE = 1e-7
 STATUS_MAP = {"optimal": "optimal", "unknown": "unknown"}
+# For the dense problems other modules hand to ``cvxopt.solvers.sdp`` (method B's SCA steps).
 OPTIONS = {
     "show_progress": False,
-    "abstol": TOLERANCE,
+    "abstol": 1e-8,
     "reltol": 1e-7,
-    "feastol": TOLERANCE,
+    "feastol": 1e-8,
     "maxiters": 100,
 }
 
@@ -41,81 +41,6 @@ def name() -> str:
 
 def is_installed() -> bool:
     return importlib.util.find_spec("cvxopt") is not None
-
-
-def _p_basis(n: int) -> tuple[Array, NDArray[np.int64], NDArray[np.int64]]:
-    """Symmetric basis matrices E_ab (a >= b) as an (n(n+1)/2, n, n) array, with a and b."""
-    a, b = np.tril_indices(n)
-    E = np.zeros((a.size, n, n))
-    k = np.arange(a.size)
-    E[k, a, b] = 1.0
-    E[k, b, a] = 1.0
-    return E, a, b
-
-
-def conic_blocks(prob: LmiProblem) -> tuple[list[Array], list[Array], int, int]:
-    """The LMIs as coefficient stacks: per block F (nvar, m, m) and F0 (m, m).
-
-    Returns (F list, F0 list, number of P entries, number of Y entries).
-    """
-    n, s = prob.n_x, prob.n_s
-    A, B, Bd, C, D, al = prob.A, prob.B, prob.Bd, prob.C, prob.D, prob.alpha
-    n_p = C.shape[0]
-    E, _, _ = _p_basis(n)
-    nP, nY = E.shape[0], s * n
-    nvar = nP + nY + 1
-    # Y basis e_i e_j' in row-major order of Y (index i * n + j)
-    ii, jj = np.divmod(np.arange(nY), n)
-    kY = np.arange(nY)
-
-    # decay: -(A P + P A' + al P - B Y - Y' B' + (nu/al) Bd Bd') >= 0
-    dec = np.zeros((nvar, n, n))
-    AE = np.einsum("ij,kjl->kil", A, E)
-    dec[:nP] = -(AE + AE.transpose(0, 2, 1) + al * E)
-    BY = np.zeros((nY, n, n))
-    BY[kY, :, jj] = B[:, ii].T  # B e_i e_j': column j holds B[:, i]
-    dec[nP:nP + nY] = BY + BY.transpose(0, 2, 1)
-    dec[-1] = -(Bd @ Bd.T) / al
-
-    # output with P's floor folded in: [P - p_min I, (C P - D Y)'; C P - D Y, I] >= 0
-    mo = n + n_p
-    out = np.zeros((nvar, mo, mo))
-    CE = np.einsum("ij,kjl->kil", C, E)
-    out[:nP, :n, :n] = E
-    out[:nP, n:, :n] = CE
-    out[:nP, :n, n:] = CE.transpose(0, 2, 1)
-    DY = np.zeros((nY, n_p, n))
-    DY[kY, :, jj] = -D[:, ii].T
-    out[nP:nP + nY, n:, :n] = DY
-    out[nP:nP + nY, :n, n:] = DY.transpose(0, 2, 1)
-    out0 = np.zeros((mo, mo))
-    out0[:n, :n] = -prob.p_min_eig * np.eye(n)
-    out0[n:, n:] = np.eye(n_p)
-    F = [dec, out]
-    F0 = [np.zeros((n, n)), out0]
-
-    if prob.with_input and prob.per_actuator:
-        # one [(u^2/rho^2) P, Y_i'; Y_i, nu] >= 0 per driven ESA
-        for i in range(s):
-            inp = np.zeros((nvar, n + 1, n + 1))
-            inp[:nP, :n, :n] = prob.u2_over_rho2 * E
-            cols = np.arange(n)
-            inp[nP + i * n + cols, n, cols] = 1.0
-            inp[nP + i * n + cols, cols, n] = 1.0
-            inp[-1, n, n] = 1.0
-            F.append(inp)
-            F0.append(np.zeros((n + 1, n + 1)))
-    elif prob.with_input:
-        # [(u^2/rho^2) P, Y'; Y, nu I] >= 0
-        mi = n + s
-        inp = np.zeros((nvar, mi, mi))
-        inp[:nP, :n, :n] = prob.u2_over_rho2 * E
-        inp[nP + kY, n + ii, jj] = 1.0
-        inp[nP + kY, jj, n + ii] = 1.0
-        inp[-1, n:, n:] = np.eye(s)
-        F.append(inp)
-        F0.append(np.zeros((mi, mi)))
-    return F, F0, nP, nY
 
 
 def to_cvxopt_sparse(Fk: Array):  # type: ignore[no-untyped-def]
@@ -129,36 +54,38 @@ def to_cvxopt_sparse(Fk: Array):  # type: ignore[no-untyped-def]
     return spmatrix(vals.tolist(), row.tolist(), col.tolist(), (m * m, nvar))
 
 
-def _unpack(x: Array, n: int, s: int, nP: int) -> tuple[Array, Array, float]:
-    a, b = np.tril_indices(n)
-    P = np.zeros((n, n))
-    P[a, b] = x[:nP]
-    P[b, a] = x[:nP]
-    Y = x[nP:nP + s * n].reshape(s, n)
-    return P, Y, float(x[-1])
+def solve_with_duals(prob: LmiProblem) -> tuple[SolverResult, Array | None, float, float]:
+    """Solve ``prob``; also return the decay LMI's multiplier, the dual bound on nu, dual residual.
+
+    The multiplier is the symmetric dual matrix of the decay LMI (scaled coordinates), or None;
+    the bound is -(dual objective), an upper bound on nu by weak duality once the dual point
+    is feasible (inf when CVXOPT returned none); the residual is CVXOPT's relative dual
+    infeasibility (inf when unknown).  Never raises on a solver failure.
+    """
+    from designer.structured_backends import solve_cvxopt
+    from designer.structured_conic import Subsystem, build_conic, split_solution
+
+    sub = Subsystem(prob.A, prob.B, prob.Bd, prob.C, prob.D)
+    data = build_conic([sub], prob.alpha, u2_over_rho2=prob.u2_over_rho2,
+                       p_min_eig=prob.p_min_eig, with_input=prob.with_input, with_pmin=False,
+                       per_actuator=prob.per_actuator, fold_pmin=True)
+    res = solve_cvxopt(data, TOLERANCE)
+    status = res.status if res.status in ("optimal", "unknown", "infeasible", "unbounded") \
+        else "error"
+    if res.x is None:
+        return (SolverResult(None, None, math.nan, status, res.iterations, res.tolerance,
+                             res.wall_s, name()), None, math.inf, math.inf)
+    Ps, Ys, nu = split_solution(data, res.x)
+    out = SolverResult(Ps[0], Ys[0], nu, status, res.iterations, res.tolerance, res.wall_s,
+                       name())
+    Z = None
+    if res.z is not None:
+        decay = data.lmis[0]
+        Zl = np.tril(res.z[:decay.k * decay.k].reshape((decay.k, decay.k), order="F"))
+        Z = decay.scale * (Zl + np.tril(Zl, -1).T)
+    return out, Z, res.dual_bound, res.dual_infeasibility
 
 
 def solve(prob: LmiProblem) -> SolverResult:
-    """Build the conic form and solve it with ``cvxopt.solvers.sdp``; never raise on failure."""
-    from cvxopt import matrix, solvers
-
-    t0 = time.perf_counter()
-    F, F0, nP, nY = conic_blocks(prob)
-    nvar = nP + nY + 1
-    Gs = [to_cvxopt_sparse(Fk) for Fk in F]
-    hs = [matrix(np.ascontiguousarray(F0k)) for F0k in F0]
-    c = np.zeros(nvar)
-    c[-1] = -1.0
-    try:
-        sol = solvers.sdp(matrix(c), Gs=Gs, hs=hs, kktsolver="chol", options=OPTIONS)
-    except (ValueError, ArithmeticError):
-        wall = time.perf_counter() - t0
-        return SolverResult(None, None, float("nan"), "error", -1, TOLERANCE, wall, name())
-    wall = time.perf_counter() - t0
-    status = STATUS_MAP.get(sol["status"], "unknown")
-    if sol["x"] is None:
-        return SolverResult(None, None, float("nan"), status, int(sol["iterations"]), TOLERANCE,
-                            wall, name())
-    x = np.array(sol["x"]).ravel()
-    P, Y, nu = _unpack(x, prob.n_x, prob.n_s, nP)
-    return SolverResult(P, Y, nu, status, int(sol["iterations"]), TOLERANCE, wall, name())
+    """Build the conic form and solve it with CVXOPT; never raise on failure."""
+    return solve_with_duals(prob)[0]
