@@ -26,10 +26,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from designer.certificate import certify
+from designer.certificate import certify_best
 from designer.lmi import SolveRecord, Synthesis, _scaled_problem, _unscale, solve_mu
 from designer.model import Model, is_stabilisable
 from designer.solvers import LmiProblem, SolverResult
+from designer.solvers.cvxopt_conic import solve_with_duals
 
 __all__ = [
     "CHARGE_TOL",
@@ -87,18 +88,6 @@ class Evaluation:
 Evaluator = Callable[[int, int, bool], Evaluation]
 
 
-def _direct_dual_solve(prob: LmiProblem) -> tuple[SolverResult, Any, float, float]:
-    """Solve the conic form of :mod:`designer.solvers.cvxopt_conic` keeping CVXOPT's duals.
-
-    Returns the solver result, the decay block's multiplier (scaled coordinates, or None),
-    the dual objective as a bound on nu (inf when the dual is not usable) and the dual
-    infeasibility CVXOPT reports.
-    """
-    from designer.solvers.cvxopt_conic import solve_with_duals
-
-    return solve_with_duals(prob)
-
-
 # A dual point is used for bounds only when CVXOPT reports it this nearly feasible (its
 # relative residual).  CVXOPT stops at "unknown" on most of these SDPs with residuals
 # 1e-7..1e-5 and primal-dual gaps ~1e-9.
@@ -146,8 +135,9 @@ def _solve_chain(
     model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
     u_max: float, prob: LmiProblem,
 ) -> tuple[Synthesis | None, Any, float, int]:
-    """Solve ``prob`` by the direct CVXOPT form, then cvxpy+CVXOPT (robust KKT), then
-    cvxpy+Clarabel, until one attempt gives a certified point and one a usable dual.
+    """Solve ``prob`` by the direct CVXOPT form (Kronecker KKT, then CVXOPT's chol), then
+    cvxpy+CVXOPT (robust KKT), then cvxpy+Clarabel, until one attempt gives a certified point
+    and one a usable dual.
 
     Returns the certified synthesis (None if no attempt certified one; without the input LMI
     a point violating the input bound does not count), the decay multiplier of the first
@@ -155,7 +145,8 @@ def _solve_chain(
     and the number of solver calls.
     """
     attempts: tuple[Callable[[LmiProblem], tuple[SolverResult, Any, float, float]], ...] = (
-        _direct_dual_solve,
+        solve_with_duals,
+        lambda p: solve_with_duals(p, kkt="chol"),
         lambda p: _cvxpy_dual_solve(p, "CVXOPT"),
         lambda p: _cvxpy_dual_solve(p, "CLARABEL"),
     )
@@ -181,7 +172,8 @@ def _solve_chain(
             Zu, mu_lower = Z, 1.0 / math.sqrt(nu_dual)
         if syn is None and res.P is not None:
             P, Y, K = _unscale(model, g, res)
-            cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
+            P, cert = certify_best(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
+            Y = np.where(g[:, None], K @ P, 0.0)
             if cert.certified:
                 stage = "bnb_node+input" if prob.with_input else "bnb_node"
                 rec = SolveRecord(stage, res.solver, res.status, res.iterations, res.tolerance,

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from designer.exceptions import DesignDimension
 from designer.model import Model, selection_vector
 
-__all__ = ["LMI_RTOL", "Certificate", "certify"]
+__all__ = ["LMI_RTOL", "Certificate", "certify", "certify_best", "lyapunov_for_gain"]
 
 Array = NDArray[np.float64]
 
@@ -203,3 +203,52 @@ def certify(
         mu, float(mu0), float(mu1), eigs, not reasons, tol, input_ratio, max_real,
         "; ".join(reasons),
     )
+
+
+def lyapunov_for_gain(model: Model, inputs: object, disturbed: object, alpha: float,
+                      K: Array) -> Array | None:
+    """The best Lyapunov matrix for the gain K, or None when A - B K + alpha/2 I is not Hurwitz.
+
+    For a fixed K the smallest mu0 mu1 over P is reached at P ~ X, the solution of
+    Acl_a X + X Acl_a' + W W' = 0 (Acl_a = A - B K + alpha/2 I): the decay LMI's Schur
+    complement is P >= X / (alpha mu0), so mu0 mu1 >= lambda_max(Ccl X Ccl') / alpha, with
+    equality on the boundary.  X is computed with W W' + delta I (delta 1e-9 relative) so that
+    M < 0 strictly, in scaled coordinates, by one Bartels-Stewart solve (O(n^3)).
+    """
+    g = selection_vector(inputs, model.n_u)
+    w = selection_vector(disturbed, model.n_u)
+    t = model.state_scaling()
+    Acl = model.A - model.Bu[:, g] @ np.asarray(K, dtype=float)[g, :]
+    Az = Acl * t[None, :] / t[:, None] + 0.5 * alpha * np.eye(model.n_x)
+    if np.max(np.linalg.eigvals(Az).real) >= 0:
+        return None
+    Wz = model.Bd_all[:, w] / t[:, None]
+    Q = Wz @ Wz.T
+    Q += 1e-9 * max(float(np.linalg.norm(Q, 2)), 1e-300) * np.eye(model.n_x)
+    Xz = sla.solve_continuous_lyapunov(Az, -Q)
+    return t[:, None] * _sym(Xz) * t[None, :]
+
+
+def certify_best(
+    model: Model, inputs: object, disturbed: object, alpha: float, P: Array, K: Array, *,
+    rho: float, u_max: float, per_actuator: bool = False,
+) -> tuple[Array, Certificate]:
+    """The better certificate of the solver's P and of :func:`lyapunov_for_gain` for K.
+
+    Why both: an interior point's P satisfies the LMIs only to the solver's feasibility
+    tolerance, and where an LMI is tight (the input bound active, the decay LMI on modes the
+    disturbance does not reach) that slack can leave M = Acl P + P Acl' + alpha P singular, so
+    a correct gain fails its certificate (measured: {4,8} of the paper's network at alpha 0.1);
+    the Lyapunov matrix for the same gain has M < 0 by construction.  Returns the P the
+    certificate belongs to: the certified one with the smaller mu, else the solver's.
+    """
+    first = certify(model, inputs, disturbed, alpha, P, K, rho=rho, u_max=u_max,
+                    per_actuator=per_actuator)
+    X = lyapunov_for_gain(model, inputs, disturbed, alpha, K)
+    if X is None:
+        return _sym(np.asarray(P, dtype=float)), first
+    second = certify(model, inputs, disturbed, alpha, X, K, rho=rho, u_max=u_max,
+                     per_actuator=per_actuator)
+    if second.certified and (not first.certified or second.mu < first.mu):
+        return X, second
+    return _sym(np.asarray(P, dtype=float)), first

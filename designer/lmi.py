@@ -27,7 +27,7 @@ from types import ModuleType
 import numpy as np
 from numpy.typing import NDArray
 
-from designer.certificate import Certificate, certify
+from designer.certificate import Certificate, certify_best
 from designer.config import Config
 from designer.exceptions import DesignDimension
 from designer.model import Model, is_stabilisable, selection_vector
@@ -284,7 +284,9 @@ def _solve_with(
             P, Y, K = _unscale(model, g, res)
         except np.linalg.LinAlgError:
             return _infeasible(model, g, w, alpha, record, "solver returned a singular P")
-        cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max, per_actuator=per_actuator)
+        P, cert = certify_best(model, g, w, alpha, P, K, rho=rho, u_max=u_max,
+                               per_actuator=per_actuator)
+        Y = np.where(g[:, None], K @ P, 0.0)
         input_active = with_input
         if cert.input_ratio <= 1.0:
             break

@@ -22,8 +22,8 @@ everywhere, reductions or not:
   violates them (the relaxed optimum is an upper bound on nu, so a point that satisfies
   them is optimal for the full problem);
 * the certificate is also tried with the best Lyapunov matrix for the solver's gain
-  (:func:`_polish`), which removes the slack the solver's tolerance leaves in P; the smaller
-  certified mu is kept, both from :func:`designer.certificate.certify` in x coordinates.
+  (:func:`designer.certificate.certify_best`), which removes the slack the solver's
+  tolerance leaves in P; the smaller certified mu is kept.
 
 The answer is certified whatever the solver said.  When no reduction applies and
 ``fallback="generic"``, the problem goes to :func:`designer.lmi.solve_mu` unchanged.
@@ -35,10 +35,9 @@ import time
 from dataclasses import replace
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import NDArray
 
-from designer.certificate import Certificate, certify
+from designer.certificate import Certificate, certify_best
 from designer.exceptions import DesignDimension
 from designer.lmi import INPUT_MARGIN, SolveRecord, Synthesis, solve_mu
 from designer.model import Model, is_stabilisable, selection_vector
@@ -139,33 +138,6 @@ def _unscaled(model: Model, g: NDArray[np.bool_], t: Array, Pz: Array, Yz: Array
     return P, Y, K
 
 
-def _polish(model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, K: Array,
-            t: Array, *, rho: float, u_max: float
-            ) -> tuple[tuple[Array, Array], Certificate] | None:
-    """The best Lyapunov matrix for the gain K, certified: a cheaper, tighter certificate.
-
-    For a fixed K the smallest mu0 mu1 over P is reached at P ~ X, the solution of
-    Acl_a X + X Acl_a' + W W' = 0 (Acl_a = A - B K + alpha/2 I): the decay LMI's Schur
-    complement is P >= X / (alpha mu0), so mu0 mu1 >= lambda_max(Ccl X Ccl') / alpha, with
-    equality on the boundary.  X is computed with W W' + delta I (delta 1e-9 relative) so
-    that M < 0 strictly, in scaled coordinates, by one Bartels-Stewart solve (O(n^3)).  The
-    interior point's P is accurate only to its tolerance, and the certificate charges every
-    bit of slack in M to mu0; this P takes the slack out.  Returns None when Acl_a is not
-    Hurwitz.
-    """
-    Acl = model.A - model.Bu[:, g] @ K[g, :]
-    Az = Acl * t[None, :] / t[:, None] + 0.5 * alpha * np.eye(model.n_x)
-    if np.max(np.linalg.eigvals(Az).real) >= 0:
-        return None
-    Wz = model.Bd_all[:, w] / t[:, None]
-    Q = Wz @ Wz.T
-    Q += 1e-9 * max(float(np.linalg.norm(Q, 2)), 1e-300) * np.eye(model.n_x)
-    Xz = sla.solve_continuous_lyapunov(Az, -Q)
-    P = t[:, None] * (0.5 * (Xz + Xz.T)) * t[None, :]
-    cert = certify(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
-    return (P, K @ P), cert
-
-
 def _check(alpha: float, rho: float, u_max: float, p_min_eig: float) -> None:
     for label, value in (("alpha", alpha), ("rho", rho), ("u_max", u_max),
                          ("p_min_eig", p_min_eig)):
@@ -252,16 +224,12 @@ def solve_mu_structured(
         if not joint and np.linalg.eigvalsh(Pz)[0] < p_min_eig:
             continue  # the relaxation left P too close to singular: impose P >= eps I
         out = _unscaled(model, g, t, Pz, Yz)
-        cert = certify(model, g, w, alpha, out[0], out[2], rho=rho, u_max=u_max)
-        polished = _polish(model, g, w, alpha, out[2], t, rho=rho, u_max=u_max)
-        if polished is not None and polished[1].certified and (
-                not cert.certified or polished[1].mu < cert.mu):
-            (P_l, Y_l), cert = polished
-            out = (P_l, Y_l, out[2])
+        P_best, cert = certify_best(model, g, w, alpha, out[0], out[2], rho=rho, u_max=u_max)
+        out = (P_best, out[2] @ P_best, out[2])
         if cert.input_ratio <= 1.0:
             break
     stage = label + ("+input" if joint else "")
-    record = SolveRecord(stage, "CVXOPT-direct", status, iters, tolerance,
+    record = SolveRecord(stage, "CVXOPT-kron", status, iters, tolerance,
                          time.perf_counter() - t0)
     if out is None or cert is None:
         return _unsolved(model, g, w, alpha, record, f"solver status {status}")

@@ -12,6 +12,7 @@ SDPA (sdpa-python) took 5.6 s at 32 states, no faster than CVXOPT.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -23,7 +24,7 @@ from threadpoolctl import threadpool_limits
 
 from designer.structured_conic import ConicData
 
-__all__ = ["BackendResult", "solve_cvxopt"]
+__all__ = ["MULTITHREAD_FROM", "BackendResult", "blas_threads", "solve_cvxopt"]
 
 Array = NDArray[np.float64]
 
@@ -41,6 +42,27 @@ class BackendResult:
     z: Array | None = None  # the stacked dual of the cones, full column-major vec
     dual_bound: float = math.inf  # -(dual objective): bounds nu above when the dual is feasible
     dual_infeasibility: float = math.inf
+
+
+# Schur complements at least this large get every core for their Cholesky factorisation.
+MULTITHREAD_FROM = 2500
+
+
+def blas_threads(m: int) -> int:
+    """BLAS threads for an SDP with m variables.
+
+    A thread count the user set (OPENBLAS_NUM_THREADS, OMP_NUM_THREADS; the parallel engine
+    sets 1 in its workers) is obeyed.  Otherwise one thread for small problems: measured
+    90-260x faster Cholesky of the 785-variable Schur complement on a shared 2-core machine
+    than OpenBLAS's default threads fighting the neighbours; and every core from
+    MULTITHREAD_FROM variables (64 states and up), where the m^3/3 factorisation dominates
+    each Newton step and splits well.
+    """
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+        value = os.environ.get(var, "")
+        if value.isdigit() and int(value) > 0:
+            return int(value)
+    return (os.cpu_count() or 1) if m >= MULTITHREAD_FROM else 1
 
 
 def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
@@ -79,9 +101,7 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
         kktsolver = kron_schur_kktsolver(data.lmis, data.variables, data.m)
     t0 = time.perf_counter()
     try:
-        # one BLAS thread: measured 90-260x faster Cholesky on this shared 2-core machine
-        # than OpenBLAS's default threads fighting the neighbours (CVXOPT's BLAS is 1 thread)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with threadpool_limits(limits=blas_threads(data.m), user_api="blas"):
             sol = solvers.conelp(cvxopt.matrix(data.c), Gc, cvxopt.matrix(h), dims,
                                  kktsolver=kktsolver, options=opts)
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:

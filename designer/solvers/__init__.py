@@ -10,7 +10,7 @@ from __future__ import annotations
 from types import ModuleType
 
 from designer.exceptions import ExoUserError
-from designer.solvers import clarabel_cvxpy, cvxopt_conic, cvxopt_cvxpy, scs_cvxpy
+from designer.solvers import clarabel_cvxpy, cvxopt_chol, cvxopt_conic, cvxopt_cvxpy, scs_cvxpy
 from designer.solvers.base import SOLUTION_PRESENT, STATUSES, LmiProblem, SolverResult
 
 __all__ = [
@@ -28,6 +28,7 @@ ADAPTERS: dict[str, ModuleType] = {
     "CLARABEL": clarabel_cvxpy,
     "SCS": scs_cvxpy,
     "CVXOPT": cvxopt_conic,
+    "CVXOPT-CHOL": cvxopt_chol,
 }
 AUTO = "CVXOPT"
 

@@ -54,13 +54,15 @@ def to_cvxopt_sparse(Fk: Array):  # type: ignore[no-untyped-def]
     return spmatrix(vals.tolist(), row.tolist(), col.tolist(), (m * m, nvar))
 
 
-def solve_with_duals(prob: LmiProblem) -> tuple[SolverResult, Array | None, float, float]:
+def solve_with_duals(prob: LmiProblem, kkt: str = "kron"
+                     ) -> tuple[SolverResult, Array | None, float, float]:
     """Solve ``prob``; also return the decay LMI's multiplier, the dual bound on nu, dual residual.
 
     The multiplier is the symmetric dual matrix of the decay LMI (scaled coordinates), or None;
     the bound is -(dual objective), an upper bound on nu by weak duality once the dual point
     is feasible (inf when CVXOPT returned none); the residual is CVXOPT's relative dual
-    infeasibility (inf when unknown).  Never raises on a solver failure.
+    infeasibility (inf when unknown).  ``kkt`` chooses the Newton-step solver ("kron", or
+    CVXOPT's own "chol" as the reference).  Never raises on a solver failure.
     """
     from designer.structured_backends import solve_cvxopt
     from designer.structured_conic import Subsystem, build_conic, split_solution
@@ -69,15 +71,16 @@ def solve_with_duals(prob: LmiProblem) -> tuple[SolverResult, Array | None, floa
     data = build_conic([sub], prob.alpha, u2_over_rho2=prob.u2_over_rho2,
                        p_min_eig=prob.p_min_eig, with_input=prob.with_input, with_pmin=False,
                        per_actuator=prob.per_actuator, fold_pmin=True)
-    res = solve_cvxopt(data, TOLERANCE)
+    res = solve_cvxopt(data, TOLERANCE, kkt=kkt)
     status = res.status if res.status in ("optimal", "unknown", "infeasible", "unbounded") \
         else "error"
     if res.x is None:
         return (SolverResult(None, None, math.nan, status, res.iterations, res.tolerance,
-                             res.wall_s, name()), None, math.inf, math.inf)
+                             res.wall_s, name() if kkt == "kron" else f"{name()}-{kkt.upper()}"),
+                None, math.inf, math.inf)
     Ps, Ys, nu = split_solution(data, res.x)
     out = SolverResult(Ps[0], Ys[0], nu, status, res.iterations, res.tolerance, res.wall_s,
-                       name())
+                       name() if kkt == "kron" else f"{name()}-{kkt.upper()}")
     Z = None
     if res.z is not None:
         decay = data.lmis[0]
