@@ -19,14 +19,17 @@ multiplies (MUL, MULSU), 2 cycles each:
 
 * floor: MACs x 8 cycles, the multiplies alone (operands already in registers, additions
   free) -- no implementation can be faster;
-* kernel: MACs x 24 cycles + 5 cycles per state and group of 4 (or 2) rows, what the
-  firmware's ``hal_dot4_i16``/``hal_dot2_i16`` execute: the 8 of the multiplies, 1 MOVW + 11
-  single-cycle ADD/ADC/SBC (the non-overlapping kl*xl and kh*xh added as one 32-bit word,
-  x offset by 2^15 so that only one cross product needs a sign correction), 4 for the
-  gain's two bytes from SRAM (LD, 2 cycles each), and per state 4 for x_j (LD) + 1 for the
-  offset, shared by the group; no loop overhead (unrolled).  About 11 adds is the least
-  that folds four 16-bit partial products into a 32-bit sum, so ~23 cycles a MAC is the
-  practical limit of any 16x16->32 fixed-point product on this core.
+* kernel: MACs x 23 cycles + 5 cycles per state and group of 4 (or 2) rows + 3 per state
+  once, what the firmware's ``hal_gain_rows`` loop executes: the 8 of the multiplies, 1 MOVW
+  + 10 single-cycle ADD/ADC (the non-overlapping kl*xl and kh*xh added as one 32-bit word;
+  x and k both offset by 2^15 so that every partial product is unsigned and needs no sign
+  correction, the offset's cross term 2^15 sum_j x'_j summed once, in the first group), 4
+  for the gain's two bytes from SRAM (LD, 2 cycles each), and per state 4 for x_j (LD) + 1
+  for the offset, shared by the group; no loop overhead (unrolled).  About 10 adds is the
+  least that folds four 16-bit partial products into a 32-bit sum, so ~22-23 cycles a MAC
+  is the practical limit of any exact 16x16->32 fixed-point product on this core.  After
+  the loop, each row's shift, clamp and negation take ~29 cycles more (unrolled when every
+  period has the same shift).
 
 The 8000-cycle budget (DESIGN.md) therefore leaves ``8000 / MACs`` cycles per MAC for
 everything, the PWM update and the telemetry snapshot included.
@@ -46,15 +49,18 @@ from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary  # noqa: E402
 from hil.pil.run import PilOptions, run_pil  # noqa: E402
 
 FLOOR_CYCLES_PER_MAC = 8
-KERNEL_CYCLES_PER_MAC = 24
+KERNEL_CYCLES_PER_MAC = 23
 KERNEL_CYCLES_PER_STATE_AND_GROUP = 5
+KERNEL_CYCLES_PER_STATE_ONCE = 3  # sum_j x'_j, in the first group's pass
 
 
 def kernel_cycles(n_active: int, n_x: int) -> int:
-    """Cycles of the firmware's gain kernels alone: groups of 4 rows, the last of 2."""
+    """Cycles of the firmware's gain kernel loop alone: groups of 4 rows, the last of 2."""
     rows = n_active + (n_active & 1)
     groups = rows // 4 + (rows % 4 != 0)
-    return rows * n_x * KERNEL_CYCLES_PER_MAC + groups * n_x * KERNEL_CYCLES_PER_STATE_AND_GROUP
+    return (rows * n_x * KERNEL_CYCLES_PER_MAC
+            + groups * n_x * KERNEL_CYCLES_PER_STATE_AND_GROUP
+            + n_x * KERNEL_CYCLES_PER_STATE_ONCE)
 VECTOR_NAMES = {17: "TIMER1_COMPA (tick)", 18: "TIMER1_COMPB", 25: "USART0_RX",
                 26: "USART0_UDRE", 27: "USART0_TX", 29: "ADC"}
 
@@ -95,7 +101,8 @@ def main() -> int:
     print(f"lower bound: {macs} MACs ({n_active} x {d.n_x} gain): floor "
           f"{macs * FLOOR_CYCLES_PER_MAC} cycles ({FLOOR_CYCLES_PER_MAC}/MAC), the firmware's "
           f"kernel {kernel} cycles ({KERNEL_CYCLES_PER_MAC}/MAC + "
-          f"{KERNEL_CYCLES_PER_STATE_AND_GROUP}/state/group); measured median is "
+          f"{KERNEL_CYCLES_PER_STATE_AND_GROUP}/state/group + "
+          f"{KERNEL_CYCLES_PER_STATE_ONCE}/state); measured median is "
           f"{s['median'] / (macs * FLOOR_CYCLES_PER_MAC):.1f}x the floor, "
           f"{s['median'] / macs:.1f} cycles per MAC all told, {s['median'] - kernel} cycles "
           f"beside the kernel; the budget allows {STEP_BUDGET_CYCLES / macs:.1f} per MAC")
@@ -117,6 +124,9 @@ def main() -> int:
     print("hottest functions inside the step (cycles per step, exclusive):")
     for p in tm["step_profile"]:
         print(f"  {p['cycles_per_step']:>9.1f}  {p['function']}")
+    print(f"the longest step ({s['max']} cycles) by function:")
+    for p in tm["max_step_profile"]:
+        print(f"  {p['cycles']:>9}  {p['function']}")
     return 0 if s["max"] <= STEP_BUDGET_CYCLES else 1
 
 

@@ -182,17 +182,41 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "duty_offset": fmt.duty_offset, "duty_shift": fmt.duty_shift,
         "K_values": K_values, "K_rows": K_rows, "K_shift": K_shift, "masks": masks,
         "order": list(d.order), "max_active": max_active,
+        # one shift for every period (8..15): the AVR kernel unrolls it (hal/avr/hal_flash.h)
+        "k_shift_all": (K_shift[0] if fmt_name != "float" and len(set(K_shift)) == 1
+                        and 8 <= K_shift[0] < 16 else None),
         "est": [fmt.est_tsv, fmt.est_a, fmt.est_b],
         "adc_zero": fmt.adc_zero, "adc_min": int(d.adc["valid_min_count"]),
         "adc_max": int(d.adc["valid_max_count"]), "pos_limit": fmt.pos_limit,
         "vel_limit": fmt.vel_limit, "spec": spec,
     }
+    ctx.update(_switch_slew(d, fmt.force_lsb, t["rate"]))
     if any(v > 0xFFFFFFFF for v in ctx["dwell_ticks"]):
         raise ExoUserError(f"{src}: schedule.dwell_s is too long for a 32-bit tick counter")
     image = tables_image(ctx)
     ctx["tables_bytes"] = len(image)
     ctx["tables_crc"] = zlib.crc32(image)
     return ctx, (fmt, pins, spec)
+
+
+def _switch_slew(d: FirmwareDesign, force_lsb: float, rate: float) -> dict[str, int]:
+    """The force slew limit after a period switch (firmware/core/app.c, docs/firmware.md).
+
+    The designer certifies that the commanded force may jump by at most J (the largest
+    force_jump_bound_N, a 2-norm over the ESAs, so a bound on each one) at a switch and the
+    switched bound on ||p|| still holds.  The firmware spreads that jump over the transition
+    (switch_transition_s, T ticks): per tick each ESA's force moves by at most ceil(J / T),
+    so it never changes faster than the certified jump spread over T, nor in total by more
+    than the jump itself over the transition.  The limit holds until no ESA needs it (the
+    force has caught up with u = -K x), at most 8 T ticks.  No switching check in the design:
+    no limit (EXO_SWITCH_SLEW 0).
+    """
+    if d.switch_jump_N is None or d.n_periods < 2:
+        return {"switch_slew": 0, "switch_max_ticks": 0}
+    ticks = min(255, max(1, round(d.switch_transition_s * rate)))
+    slew = math.ceil(d.switch_jump_N / force_lsb / ticks)
+    return {"switch_slew": min(FORCE_LIMIT - 1, max(1, slew)),
+            "switch_max_ticks": min(255, 8 * ticks)}
 
 
 def _env() -> jinja2.Environment:

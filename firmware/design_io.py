@@ -73,6 +73,11 @@ class FirmwareDesign:
     compensate_offset: bool
     firmware: dict[str, Any]
     adc: dict[str, Any]
+    # the largest certified jump of one ESA's force at a switch (verification.switching.
+    # force_jump_bound_N, N), None without a switching check (one period, fixture designs)
+    switch_jump_N: float | None = None
+    # how long the firmware spreads a switch's jump over (config periods.switch_transition_s)
+    switch_transition_s: float = 0.01
 
     @property
     def n_periods(self) -> int:
@@ -254,11 +259,29 @@ def parse_design(doc: Any, source: str = "design.json", check_hash: bool = True)
     if not lo < adc["zero_count"] < hi:
         raise r.fail("firmware.adc", f"zero_count {adc['zero_count']} is not inside the valid "
                      f"window {lo}..{hi}", "fix [firmware.adc] in muscle.toml")
+    jump: float | None = None
+    sw = ver.get("switching") if isinstance(ver, dict) else None
+    if isinstance(sw, dict) and "force_jump_bound_N" in sw:
+        b = sw["force_jump_bound_N"]
+        if not isinstance(b, list) or not b:
+            raise r.fail("verification.switching.force_jump_bound_N",
+                         f"must be a non-empty list of forces, got {b!r}", _REDO)
+        jump = max(r.num({"b": v}, "b", f"verification.switching.force_jump_bound_N[{i}]")
+                   for i, v in enumerate(b))
+        if jump < 0:
+            raise r.fail("verification.switching.force_jump_bound_N",
+                         f"has a negative bound {jump}", _REDO)
+    transition = 0.01
+    cfg_periods = doc.get("config", {}).get("periods") if isinstance(doc.get("config"),
+                                                                      dict) else None
+    if isinstance(cfg_periods, dict) and "switch_transition_s" in cfg_periods:
+        transition = r.num(cfg_periods, "switch_transition_s", "config.periods", positive=True)
     return FirmwareDesign(
         source=source, hash_hex=h, n_x=n_x, n_u=n_u, n_mass=n_mass, A=A, K=tuple(Ks),
         gamma=tuple(gammas), order=tuple(order), dwell_s=dw, est_alpha=alpha, est_beta=beta,
         est_rate_hz=est_rate, Ts=Ts, Ad=Ad, Bud=Bud, force_per_volt=kf, force_offset=off,
         supply_voltage=vs, max_force=fmax, compensate_offset=comp, firmware=fw, adc=adc,
+        switch_jump_N=jump, switch_transition_s=transition,
     )
 
 

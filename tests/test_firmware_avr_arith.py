@@ -49,11 +49,26 @@ def c_array(name: str, ctype: str, rows: list[list[int]] | list[int]) -> str:
     return f"static const {ctype} {name}{dims} PROGMEM = {{\n{body}\n}};\n"
 
 
-def test_arithmetic_is_bit_exact_on_the_avr(tmp_path: Path) -> None:
+# Two periods with different gain shifts (13, 11): the kernel's general shift; one period
+# (shift 12): codegen fixes EXO_K_SHIFT_ALL and the kernel unrolls it; a selection of 3 ESAs
+# (no period drives all 8: the scattered results, an odd row count padded).
+DESIGNS = {
+    "general_shift": ([[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], 10.0, False),
+    "unrolled_shift": ([[1] * 8], 1.0, True),
+    "three_esas": ([[0, 0, 0, 0, 1, 0, 1, 1]], 10.0, None),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(DESIGNS))
+def test_arithmetic_is_bit_exact_on_the_avr(tmp_path: Path, variant: str) -> None:
     assert shutil.which("simavr") and shutil.which("avr-gcc"), "installed by scripts/setup.sh"
-    doc = fixture_design(gammas=[[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], r=10.0)
+    gammas, r, unrolled = DESIGNS[variant]
+    doc = fixture_design(gammas=gammas, r=r)
     g = codegen(write_fixture(tmp_path / "design.json", doc), tmp_path / "gen")
+    header = (g.files[0].parent / "exo_design.h").read_text()
+    assert unrolled is None or ("#define EXO_K_SHIFT_ALL" in header) == unrolled
     f = g.fmt
+    n_p = len(gammas)
     rng = random.Random(7)
     # dot products, with the extremes of int16 (the accumulator may wrap only if the caller's
     # bound is broken; the cases stay within int32 like the firmware's)
@@ -84,7 +99,7 @@ def test_arithmetic_is_bit_exact_on_the_avr(tmp_path: Path) -> None:
     gx, gu = [], []
     lim = f.state_limit.astype(int)
     for i in range(40):
-        p = i % 2
+        p = i % n_p
         span = lim if i % 3 == 0 else lim // 50
         x = [rng.randint(-s, s) for s in span]
         Kq = f.K_int[p].astype(np.int64)
@@ -118,8 +133,10 @@ def test_arithmetic_is_bit_exact_on_the_avr(tmp_path: Path) -> None:
     run = subprocess.run(["simavr", str(elf)], capture_output=True, text=True, errors="replace",
                          timeout=120, stdin=subprocess.DEVNULL)
     out = run.stdout + run.stderr
-    # + the 2- and 4-row gain kernels on every run of consecutive dot cases
-    n = len(dk) + (len(dk) - 1) + (len(dk) - 3) + len(est) + len(gx)
+    # + the gain kernel's chains of 4, 2, 4+4 and 4+2 rows on every run of consecutive dot
+    # cases
+    nd = len(dk)
+    n = nd + (nd - 3) + (nd - 1) + (nd - 7) + (nd - 5) + len(est) + len(gx)
     assert f"selftest ok {n}" in out, out[-2000:]
 
 

@@ -33,7 +33,9 @@ def test_hex_and_budgets(built) -> None:
     assert 4000 < rep.flash_bytes <= FLASH_BUDGET
     assert rep.ram_static > 500 and rep.stack_bytes > 50
     assert rep.ram_total <= RAM_BUDGET and rep.ok()
-    assert rep.stack_chain[0] == "main" and "exo_app_tick" in rep.stack_chain
+    # the deepest chain from main: through the boot's gain load or the tick, then the ISRs
+    assert rep.stack_chain[0] == "main"
+    assert {"exo_app_boot", "exo_app_tick"} & set(rep.stack_chain) and "+ISR" in rep.stack_chain
     print(rep.text())
     assert rep.sil_lib is not None and rep.sil_lib.is_file()
 

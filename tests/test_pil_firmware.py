@@ -59,47 +59,18 @@ def test_the_pil_run_completes_the_scenario_and_the_firmware_talks(pil_and_sil) 
     assert t.enable[1:].all()
 
 
-# The paper's largest selection (Table I, Scenario B: ESAs 5, 7, 8).  The budget is met for
-# the selections the designer ships (1 to 3 ESAs); with all 8 ESAs active the 256
-# multiply-accumulates alone cost ~6,500 cycles at the core's ~24 cycles each and the step is
-# over budget (docs/firmware.md, "Timing"), which the next test pins as a ceiling.
-SCENARIO_B = [0, 0, 0, 0, 1, 0, 1, 1]
-# Measured max of the full-actuation step (11,495 cycles over a 60 s run) plus 2 %: a change
-# that slows the step fails; the 8,000-cycle target is not met at 8 ESAs.
-FULL_ACTUATION_CEILING = 11_750
-
-
-@pytest.fixture(scope="module")
-def pil_scenario_b(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    from firmware.testing import fixture_design, write_fixture
-
-    tmp = tmp_path_factory.mktemp("pilfw_b")
-    # r = 10: with r = 1 the LQR fixture of a small selection is unstable once sampled
-    design_path = write_fixture(tmp / "design.json", fixture_design(gammas=[SCENARIO_B], r=10.0))
-    build = build_pil_firmware(design_path, tmp / "pil")
-    return run_pil(design_path, PilOptions(duration_s=DURATION_S, amplitude=AMPLITUDE_N),
-                   tmp / "pil", build)
-
-
-def test_control_step_fits_the_cycle_budget(pil_scenario_b) -> None:
-    """DESIGN.md: one control step <= 8000 cycles (0.5 ms, 25 % of a 500 Hz period)."""
-    res = pil_scenario_b
-    tm = timing_summary(res.harness, res.design.control_rate_hz)
-    s = tm["step_cycles"]
-    assert s["count"] >= DURATION_S * res.design.control_rate_hz
-    assert s["max"] <= STEP_BUDGET_CYCLES, (
-        f"exo_app_tick takes {s['min']}/{s['median']}/{s['max']} cycles (min/median/max), "
-        f"budget {STEP_BUDGET_CYCLES}; hottest: {tm['step_profile'][:5]}"
-    )
-
-
-def test_full_actuation_step_stays_under_its_measured_ceiling(pil_and_sil) -> None:
+def test_control_step_fits_the_cycle_budget_with_all_eight_esas(pil_and_sil) -> None:
+    """DESIGN.md / issue 6: one control step <= 8000 cycles (0.5 ms, 25 % of a 500 Hz
+    period), measured on the AVR image in simavr, with every ESA active (the 8 x 32 gain,
+    the most work any design asks of the step), the start command's tick included."""
     res = pil_and_sil["res"]
     tm = timing_summary(res.harness, res.design.control_rate_hz)
     s = tm["step_cycles"]
-    assert s["max"] <= FULL_ACTUATION_CEILING, (
-        f"8-ESA step {s['min']}/{s['median']}/{s['max']} cycles, ceiling "
-        f"{FULL_ACTUATION_CEILING}; hottest: {tm['step_profile'][:5]}"
+    assert max(int(g.sum()) for g in res.design.gammas) == res.design.n_u == 8
+    assert s["count"] >= DURATION_S * res.design.control_rate_hz
+    assert s["max"] <= STEP_BUDGET_CYCLES, (
+        f"exo_app_tick takes {s['min']}/{s['median']}/{s['max']} cycles (min/median/max), "
+        f"budget {STEP_BUDGET_CYCLES}; the longest step: {tm['max_step_profile'][:6]}"
     )
 
 

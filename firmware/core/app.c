@@ -25,7 +25,8 @@ static uint8_t rx_enc[RX_ENC_MAX];
 static uint8_t rx_raw[RX_RAW_MAX];
 static uint8_t rx_len;
 static uint8_t rx_overlong; /* the frame being received did not fit: drop it at its 0x00 */
-/* The telemetry snapshot of the last tick, framed by exo_app_background. */
+/* The telemetry frame of the last tick that was due one, built and framed by
+ * exo_app_background. */
 static uint8_t tel_raw[EXO_PROTO_HEADER_LEN + EXO_TELEMETRY_LEN + EXO_PROTO_CRC_LEN];
 static uint8_t tel_pending;
 
@@ -36,33 +37,34 @@ static uint8_t tel_pending;
 volatile uint16_t exo_sensor_counts[EXO_NMASS];
 volatile uint8_t exo_sensors_pending;
 
-/* Replies to commands, framed in the idle time after the tick (exo_app_background) so that a
- * command costs the control step only its decoding. */
-#define REPLY_QUEUE 4u
-typedef struct {
-    uint8_t type;   /* EXO_FRAME_ACK, EXO_FRAME_PONG or EXO_FRAME_INFO */
-    uint8_t a;      /* ack: command type; */
-    uint8_t result; /* ack: result */
-    uint16_t seq;   /* ack: command seq */
-    uint32_t token; /* pong */
-} reply_t;
-static reply_t replies[REPLY_QUEUE];
-static uint8_t n_replies;
-static void send_replies(void);
 static void enter_fault(uint16_t bit, uint16_t detail);
 
-static void queue_reply(uint8_t type, uint8_t a, uint16_t seq, uint8_t result, uint32_t token) {
-    if (n_replies >= REPLY_QUEUE) {
-        exo_app.count.tx_dropped++;
-        return;
-    }
-    reply_t *r = &replies[n_replies++];
-    r->type = type;
-    r->a = a;
-    r->seq = seq;
-    r->result = result;
-    r->token = token;
-}
+/* Commands whose frame exo_app_poll checked (COBS, CRC, version, length) in idle time, in
+ * arrival order, for the next tick to act on: checked inside the step, one frame cost it
+ * ~1 500 cycles.  At least as many as the smallest valid frames (14 bytes on the wire) the RX
+ * ring holds, so that a tick always finds every frame received before it. */
+#define CMD_QUEUE 10u
+#define CMD_PAYLOAD_MAX 4u
+#if EXO_START_LEN > CMD_PAYLOAD_MAX || EXO_STOP_LEN > CMD_PAYLOAD_MAX || \
+    EXO_SELECT_PERIOD_LEN > CMD_PAYLOAD_MAX || EXO_AUTO_ROTATION_LEN > CMD_PAYLOAD_MAX || \
+    EXO_PING_LEN > CMD_PAYLOAD_MAX || EXO_GET_INFO_LEN > CMD_PAYLOAD_MAX || \
+    EXO_HEARTBEAT_LEN > CMD_PAYLOAD_MAX || EXO_SET_DECIMATION_LEN > CMD_PAYLOAD_MAX
+#error "a command payload is larger than CMD_PAYLOAD_MAX"
+#endif
+typedef struct {
+    uint8_t type;
+    uint8_t known;  /* 0: an unknown type, answered with unknown_command */
+    uint8_t result; /* set by the tick that acted on it, for the ack */
+    uint16_t seq;
+    uint8_t p[CMD_PAYLOAD_MAX];
+} cmd_t;
+static cmd_t cmds[CMD_QUEUE];
+static uint8_t n_cmds;
+/* The tick acted on cmds[0 .. n_cmds): exo_app_background answers them (ack, pong, info)
+ * in the idle time after it, so that a command costs the step only its action, and
+ * exo_app_poll adds no new ones until then. */
+static uint8_t cmds_acted;
+static void send_replies(void);
 
 static uint8_t *payload(void) { return &tx_raw[EXO_PROTO_HEADER_LEN]; }
 
@@ -157,10 +159,12 @@ static void send_fault_events(void) {
     }
 }
 
+/* The telemetry frame of the tick that asked for it (tel_pending), built by
+ * exo_app_background before anything else: nothing it reports changes between the end of
+ * the tick and then (commands act in the tick, the estimator runs later in the idle time,
+ * the ADC interrupt only stores counts, the gain load comes after it), and in the step the
+ * copy of x_hat and u alone cost ~450 cycles. */
 static void snapshot_telemetry(void) {
-    if (tel_pending) {
-        exo_app.count.tx_dropped++; /* the previous one never got its idle time */
-    }
     put_header(tel_raw, EXO_FRAME_TELEMETRY);
     uint8_t *p = &tel_raw[EXO_PROTO_HEADER_LEN];
     exo_put_u32(&p[EXO_TELEMETRY_OFF_TICK], exo_app.tick);
@@ -181,7 +185,6 @@ static void snapshot_telemetry(void) {
         exo_put_u16(&p[EXO_TELEMETRY_OFF_U + 2u * i], (uint16_t)exo_app.ctl.u[i]);
     }
 #endif
-    tel_pending = 1;
 }
 
 /* The period's gains into the SRAM buffer; a copy that does not read back as the flash
@@ -195,9 +198,11 @@ static void load_gains(void) {
 }
 
 void exo_app_background(void) {
-    /* the snapshot took its seq during the tick: send it before anything numbered later */
+    /* first: the frame reports the state at the end of the tick, and takes its seq before
+     * anything numbered later */
     if (tel_pending) {
         tel_pending = 0;
+        snapshot_telemetry();
         (void)finish_frame(tel_raw, EXO_TELEMETRY_LEN);
     }
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
@@ -233,7 +238,8 @@ static uint8_t expected_len(uint8_t type, uint8_t *known) {
     }
 }
 
-static void handle_command(const uint8_t *f, uint8_t n) {
+/* A received frame: checked here, queued for the tick (dispatch_commands). */
+static void check_frame(const uint8_t *f, uint8_t n) {
     if (n < EXO_PROTO_HEADER_LEN + EXO_PROTO_CRC_LEN) {
         exo_app.count.bad_length++;
         return;
@@ -248,18 +254,27 @@ static void handle_command(const uint8_t *f, uint8_t n) {
         return;
     }
     uint8_t type = f[EXO_HDR_OFF_TYPE];
-    uint16_t seq = exo_get_u16(&f[EXO_HDR_OFF_SEQ]);
-    const uint8_t *p = &f[EXO_PROTO_HEADER_LEN];
     uint8_t len = (uint8_t)(body - EXO_PROTO_HEADER_LEN);
     uint8_t known;
     uint8_t want = expected_len(type, &known);
     if (!known) {
         exo_app.count.bad_type++;
-        queue_reply(EXO_FRAME_ACK, type, seq, EXO_RESULT_UNKNOWN_COMMAND, 0);
+    } else if (len != want) {
+        exo_app.count.bad_length++;
         return;
     }
-    if (len != want) {
-        exo_app.count.bad_length++;
+    cmd_t *c = &cmds[n_cmds++]; /* the caller checked for room */
+    c->type = type;
+    c->known = known;
+    c->seq = exo_get_u16(&f[EXO_HDR_OFF_SEQ]);
+    memcpy(c->p, &f[EXO_PROTO_HEADER_LEN], known ? len : 0u);
+}
+
+static void handle_command(cmd_t *c) {
+    const uint8_t type = c->type;
+    const uint8_t *p = c->p;
+    if (!c->known) {
+        c->result = EXO_RESULT_UNKNOWN_COMMAND;
         return;
     }
     exo_app.hb_ticks = 0; /* any valid frame counts as a heartbeat */
@@ -296,12 +311,9 @@ static void handle_command(const uint8_t *f, uint8_t n) {
             exo_rotation_set_auto(&exo_app.rot, p[EXO_AUTO_ROTATION_OFF_ENABLE]);
         }
         break;
-    case EXO_FRAME_PING:
-        queue_reply(EXO_FRAME_PONG, 0, 0, 0, exo_get_u32(&p[EXO_PING_OFF_TOKEN]));
-        return;
-    case EXO_FRAME_GET_INFO:
-        queue_reply(EXO_FRAME_INFO, 0, 0, 0, 0);
-        return;
+    case EXO_FRAME_PING:     /* answered with a pong */
+    case EXO_FRAME_GET_INFO: /* answered with the info frame */
+        break;
     case EXO_FRAME_HEARTBEAT:
         break;
     case EXO_FRAME_SET_DECIMATION:
@@ -315,71 +327,82 @@ static void handle_command(const uint8_t *f, uint8_t n) {
     default:
         break;
     }
-    queue_reply(EXO_FRAME_ACK, type, seq, result, 0);
+    c->result = result;
 }
 
 static void send_replies(void) {
-    for (uint8_t k = 0; k < n_replies; k++) {
-        const reply_t *r = &replies[k];
-        if (r->type == EXO_FRAME_ACK) {
-            send_ack(r->a, r->seq, r->result);
-        } else if (r->type == EXO_FRAME_PONG) {
+    if (!cmds_acted) {
+        return;
+    }
+    for (uint8_t k = 0; k < n_cmds; k++) {
+        const cmd_t *c = &cmds[k];
+        if (c->known && c->type == EXO_FRAME_PING) {
             uint8_t *q = payload();
-            exo_put_u32(&q[EXO_PONG_OFF_TOKEN], r->token);
+            memcpy(&q[EXO_PONG_OFF_TOKEN], &c->p[EXO_PING_OFF_TOKEN], 4u); /* as received */
             (void)send_frame(EXO_FRAME_PONG, EXO_PONG_LEN);
-        } else {
+        } else if (c->known && c->type == EXO_FRAME_GET_INFO) {
             send_info();
+        } else {
+            send_ack(c->type, c->seq, c->result);
         }
     }
-    n_replies = 0;
+    n_cmds = 0;
+    cmds_acted = 0;
 }
 
-static void process_rx(void) {
-    uint8_t buf[16];
-    uint16_t n;
+/* Acts on the commands exo_app_poll checked since the last tick, in arrival order. */
+static void dispatch_commands(void) {
+    if (hal_uart_rx_overflow()) {
+        exo_fault_raise(&exo_app.faults, EXO_FAULT_RX_OVERFLOW, 0xFFFFu, exo_app.tick);
+    }
+    for (uint8_t k = 0; k < n_cmds; k++) {
+        handle_command(&cmds[k]);
+    }
+    cmds_acted = 1;
+}
+
+void exo_app_poll(void) {
+    if (cmds_acted) {
+        return; /* the replies of the last tick's commands are not out yet */
+    }
 #if defined(EXO_CAN)
     {
         uint16_t id;
         uint8_t d[8], dlc;
         static uint8_t frame[EXO_CAN_RX_MAX];
-        /* the controller is polled in idle time (SPI traffic); the tick only takes what the
+        /* the controller is polled in idle time (SPI traffic); this only takes what the
          * poll put in the RX ring */
-        while (hal_can_read(&id, d, &dlc)) {
+        while (n_cmds < CMD_QUEUE && hal_can_read(&id, d, &dlc)) {
             uint8_t m = exo_can_receive(&exo_app.can, id, d, dlc, frame);
             if (m) {
-                handle_command(frame, m);
+                check_frame(frame, m);
             }
         }
     }
 #endif
-    if (hal_uart_rx_overflow()) {
-        exo_fault_raise(&exo_app.faults, EXO_FAULT_RX_OVERFLOW, 0xFFFFu, exo_app.tick);
-    }
-    /* bounded: the RX ring holds at most one tick's worth of bytes */
-    while ((n = hal_uart_read(buf, sizeof buf)) > 0) {
-        for (uint16_t i = 0; i < n; i++) {
-            uint8_t b = buf[i];
-            if (b != 0) {
-                if (rx_len < RX_ENC_MAX) {
-                    rx_enc[rx_len++] = b;
-                } else {
-                    rx_overlong = 1;
-                }
-                continue;
+    /* a byte at a time, so that a full queue leaves the rest in the ring for later */
+    uint8_t b;
+    while (n_cmds < CMD_QUEUE && hal_uart_read(&b, 1u) > 0) {
+        if (b != 0) {
+            if (rx_len < RX_ENC_MAX) {
+                rx_enc[rx_len++] = b;
+            } else {
+                rx_overlong = 1;
             }
-            if (rx_overlong) {
-                exo_app.count.overlong++;
-            } else if (rx_len > 0) {
-                int m = exo_cobs_decode(rx_enc, rx_len, rx_raw, sizeof rx_raw);
-                if (m < 0) {
-                    exo_app.count.bad_cobs++;
-                } else {
-                    handle_command(rx_raw, (uint8_t)m);
-                }
-            }
-            rx_len = 0;
-            rx_overlong = 0;
+            continue;
         }
+        if (rx_overlong) {
+            exo_app.count.overlong++;
+        } else if (rx_len > 0) {
+            int m = exo_cobs_decode(rx_enc, rx_len, rx_raw, sizeof rx_raw);
+            if (m < 0) {
+                exo_app.count.bad_cobs++;
+            } else {
+                check_frame(rx_raw, (uint8_t)m);
+            }
+        }
+        rx_len = 0;
+        rx_overlong = 0;
     }
 }
 
@@ -403,7 +426,8 @@ void exo_app_boot(uint8_t reset_cause) {
     rx_len = 0;
     rx_overlong = 0;
     tel_pending = 0;
-    n_replies = 0;
+    n_cmds = 0;
+    cmds_acted = 0;
     exo_sensors_pending = 0;
     exo_app.reset_cause = reset_cause;
     exo_app.decimation = EXO_TELEMETRY_DECIMATION;
@@ -435,7 +459,7 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     if (ticks_elapsed > 1) {
         enter_fault(EXO_FAULT_OVERRUN, (uint16_t)(ticks_elapsed - 1u));
     }
-    process_rx();
+    dispatch_commands();
     if (exo_app.running && EXO_HEARTBEAT_TICKS > 0 && ++exo_app.hb_ticks > EXO_HEARTBEAT_TICKS) {
         enter_fault(EXO_FAULT_HEARTBEAT_LOST, 0xFFFFu);
     }
@@ -453,21 +477,86 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     exo_app.gain_period = exo_app.ctl.k_loaded ? (uint8_t)(exo_app.ctl.k_loaded - 1u)
                                                : exo_app.rot.period;
 #endif
-    uint16_t first_bad;
-    uint8_t n_bad = exo_control_step(&exo_app.ctl, T, exo_app.gain_period, &first_bad);
+#if EXO_SWITCH_SLEW > 0
+    /* A period switch while running: the new gains' force starts from the last one and
+     * moves by at most EXO_SWITCH_SLEW a tick (codegen _switch_slew), until it has caught
+     * up with u = -K x (a tick in which no ESA needed the limit) or EXO_SWITCH_MAX_TICKS
+     * passed.  Only transition ticks pay for it (the copy and the compares); static, so
+     * that the other ticks do not set up a stack frame for it. */
+    static int16_t u_prev[EXO_NU];
+    if (exo_app.gain_applied && exo_app.gain_applied != (uint8_t)(exo_app.gain_period + 1u)) {
+        exo_app.slew_left = EXO_SWITCH_MAX_TICKS;
+    }
+    if (exo_app.slew_left) {
+        for (uint8_t r = 0; r < EXO_NU; r++) {
+            u_prev[r] = exo_app.ctl.u[r]; /* the last tick's forces */
+        }
+    }
+#endif
+    exo_gain_product(&exo_app.ctl, T, exo_app.gain_period);
+#if EXO_SWITCH_SLEW > 0
+    if (exo_app.slew_left) {
+        exo_app.slew_left = exo_slew_limit(exo_app.ctl.u, u_prev)
+                                ? (uint8_t)(exo_app.slew_left - 1u) : 0u;
+    }
+#endif
+    const uint8_t n_bad = exo_app.ctl.n_bad; /* sensors of this tick outside the window */
     exo_app.sensors_ok = (uint8_t)(n_bad == 0);
     if (n_bad) {
-        enter_fault(EXO_FAULT_SENSOR_RANGE, first_bad);
+        enter_fault(EXO_FAULT_SENSOR_RANGE, exo_app.ctl.first_bad);
     }
     if (exo_app.running) {
-        exo_app.safe = 0;
-        hal_enable_write(1);
-        for (uint8_t r = 0; r < EXO_NU; r++) {
-            uint8_t rev;
-            uint16_t d = exo_duty_inline(exo_app.ctl.duty_gain, exo_app.ctl.duty_offset,
-                                         exo_app.ctl.u[r], &rev);
-            hal_pwm_write(r, d, rev);
+        if (exo_app.safe) {
+            /* only hal_outputs_off, in the ticks that set safe, takes the enable low */
+            exo_app.safe = 0;
+            hal_enable_write(1);
         }
+        /* unrolled, constant indices: as a loop it cost ~15 cycles a channel more */
+        static uint16_t duty[EXO_NU];
+        uint16_t reverse = 0;
+        const uint16_t gain = exo_app.ctl.duty_gain;
+        const uint32_t offset = exo_app.ctl.duty_offset;
+#define EXO_DUTY_OF(r) \
+    do { \
+        uint8_t rev; \
+        duty[r] = exo_duty_saturated(gain, offset, exo_app.ctl.u[r], &rev); \
+        if (rev) { \
+            reverse |= 1u << (r); \
+        } \
+    } while (0)
+        EXO_DUTY_OF(0);
+#if EXO_NU > 1
+        EXO_DUTY_OF(1);
+#endif
+#if EXO_NU > 2
+        EXO_DUTY_OF(2);
+#endif
+#if EXO_NU > 3
+        EXO_DUTY_OF(3);
+#endif
+#if EXO_NU > 4
+        EXO_DUTY_OF(4);
+#endif
+#if EXO_NU > 5
+        EXO_DUTY_OF(5);
+#endif
+#if EXO_NU > 6
+        EXO_DUTY_OF(6);
+#endif
+#if EXO_NU > 7
+        EXO_DUTY_OF(7);
+#endif
+#if EXO_NU > 8
+        EXO_DUTY_OF(8);
+#endif
+#if EXO_NU > 9
+#error "more ESAs than the unrolled duty conversion knows"
+#endif
+#undef EXO_DUTY_OF
+        hal_pwm_write_all(duty, reverse);
+#if EXO_SWITCH_SLEW > 0
+        exo_app.gain_applied = (uint8_t)(exo_app.gain_period + 1u);
+#endif
         exo_rotation_tick(&exo_app.rot, T);
     } else {
         exo_app.safe = 1;
@@ -475,10 +564,17 @@ void exo_app_tick(uint8_t ticks_elapsed) {
         for (uint8_t r = 0; r < EXO_NU; r++) {
             exo_app.ctl.u[r] = 0;
         }
+#if EXO_SWITCH_SLEW > 0
+        exo_app.gain_applied = 0; /* the next start begins from zero force, not a switch */
+        exo_app.slew_left = 0;
+#endif
     }
     if (++exo_app.decim_count >= exo_app.decimation) {
         exo_app.decim_count = 0;
-        snapshot_telemetry();
+        if (tel_pending) {
+            exo_app.count.tx_dropped++; /* the previous one never got its idle time */
+        }
+        tel_pending = 1; /* the frame is built in the idle time after this tick */
     }
     hal_sensors_release();
 }

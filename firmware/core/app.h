@@ -40,6 +40,10 @@ typedef struct {
     uint8_t reset_cause;
     uint8_t sensors_ok;     /* every sensor was inside the window at the last tick */
     uint8_t gain_period;    /* the period whose gains the last step applied */
+#if EXO_SWITCH_SLEW > 0
+    uint8_t gain_applied;   /* gain_period + 1 once a running step applied it, else 0 */
+    uint8_t slew_left;      /* ticks the force slew limit may still last after a switch */
+#endif
 #if defined(EXO_CAN)
     exo_can_t can;
 #endif
@@ -49,14 +53,20 @@ extern exo_app_t exo_app;
 
 /* Boot: verify the tables' CRC, latch a watchdog-reset fault, send the info frame. */
 void exo_app_boot(uint8_t reset_cause);
-/* One control tick.  ticks_elapsed > 1 means ticks were missed: an overrun fault.  Ends
- * with the outputs written and the telemetry snapshot taken. */
+/* One control tick.  ticks_elapsed > 1 means ticks were missed: an overrun fault.  Acts on
+ * the commands exo_app_poll checked, ends with the outputs written and, every
+ * `decimation` ticks, the telemetry frame marked due. */
 void exo_app_tick(uint8_t ticks_elapsed);
-/* Work that may wait for the idle time after a tick: CRC, COBS and queueing of the
- * telemetry snapshot, then the replies to this tick's commands (acted on in the tick), then
- * the fault_event frames of faults that latched (the drive is already safe).  Call it after
- * exo_app_tick, before the next tick. */
+/* Work that may wait for the idle time after a tick; call it after exo_app_tick, before
+ * anything changes the state the tick left (the estimator, the next tick): the due
+ * telemetry frame (built from that state, CRC, COBS, queued), the gain table of a period the
+ * tick switched to, the replies to this tick's commands (acted on in the tick), then the
+ * fault_event frames of faults that latched (the drive is already safe). */
 void exo_app_background(void);
+/* Idle time before a tick: decode and check the frames received since the last call (COBS,
+ * CRC, version, length), so that the tick only acts on them.  The back end calls it while it
+ * waits for the tick (AVR main loop) or right before it (SIL). */
+void exo_app_poll(void);
 /* The estimator on the sensor counts of a completed sequence, if one is waiting: the back end
  * calls it in idle time before the tick (AVR main loop), and the tick calls it in case it
  * did not run (SIL, or no idle time since the last sample). */

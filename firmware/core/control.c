@@ -1,5 +1,7 @@
 #include "control.h"
 
+#include <string.h>
+
 void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T) {
     e->tsv = hal_flash_u16(&T->est[0]);
     e->a = hal_flash_u16(&T->est[1]);
@@ -29,35 +31,58 @@ uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t
             c->krow[n++] = r;
         }
     }
+    c->k_partial = (uint8_t)(n < EXO_NU);
     if (n & 1u) {
         c->krow[n++] = EXO_NU; /* zero gains: the kernel's second row of the last pair */
     }
     c->k_rows = n;
+    c->kram[0] = (int16_t)(n == 0 ? 0 : (n >= 4u ? 4 : 2)); /* the first group's size */
     c->k_shift = (uint8_t)hal_flash_i16(&T->K_shift[period]);
     uint8_t ok = 1;
-    /* the rounding of exo_rshift_round, added once here instead of once a row per tick */
+    /* round to nearest: half an LSB of the shift, added once here instead of once a row per
+     * tick (hal_gain_out floors) */
     const uint32_t round = c->k_shift ? (uint32_t)1 << (c->k_shift - 1u) : 0u;
     for (uint8_t b = 0; b < n; b++) {
         const uint8_t r = c->krow[b];
         /* groups of 4 rows, the last one of 2 if n is not a multiple of 4 */
         const uint8_t g0 = (uint8_t)(b & ~3u), g = (uint8_t)(g0 + 4u <= n ? 4u : 2u);
-        const uint8_t start = g == 4u ? g0 : (uint8_t)(b & ~1u);
-        int16_t *dst = &c->kram[(uint16_t)start * EXO_NX + (uint8_t)(b - start)];
+        int16_t *blk = &c->kram[EXO_KRAM_BLOCK(g0)];
+        int16_t *dst = &blk[2u * g + (uint8_t)(b - g0)];
+        const uint8_t next = (uint8_t)(g0 + 4u >= n ? 0u : (g0 + 8u <= n ? 4u : 2u));
+        blk[2u * g + g * EXO_NX] = (int16_t)(uint16_t)(c->k_shift | (uint16_t)next << 8);
         int32_t sum = 0;
         for (uint8_t j = 0; j < EXO_NX; j++) {
-            dst[g * j] = r < EXO_NU ? hal_flash_i16(&T->K[period][r][j]) : 0;
-            sum += dst[g * j];
+            const int16_t k = r < EXO_NU ? hal_flash_i16(&T->K[period][r][j]) : 0;
+            dst[g * j] = EXO_KRAM_GAIN(k);
+            sum += k;
         }
         /* a second read: a copy that differs from the CRC-checked flash table is a fault */
         for (uint8_t j = 0; j < EXO_NX && r < EXO_NU; j++) {
-            ok &= (uint8_t)(dst[g * j] == hal_flash_i16(&T->K[period][r][j]));
+            ok &= (uint8_t)(dst[g * j] == EXO_KRAM_GAIN(hal_flash_i16(&T->K[period][r][j])));
         }
-        c->kbias[b] = 0u - (uint32_t)sum * 32768u + round;
+        const uint32_t bias = 0u - (uint32_t)sum * 32768u + round;
+        blk[2u * (uint8_t)(b - g0)] = (int16_t)(uint16_t)bias;
+        blk[2u * (uint8_t)(b - g0) + 1u] = (int16_t)(uint16_t)(bias >> 16);
     }
     if (ok) {
         c->k_loaded = (uint8_t)(period + 1u);
     }
     return ok;
+}
+#endif
+
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+/* Some ESAs inactive: the rows' results scattered to theirs, the others 0.  Out of line, so
+ * that the all-ESA path saves only the registers it needs. */
+static __attribute__((noinline)) void gain_product_partial(exo_control_t *c) {
+    memset(c->u, 0, sizeof c->u);
+    hal_gain_rows(c->kram, c->x); /* the bound: as in exo_gain_product */
+    for (uint8_t b = 0; b < c->k_rows; b++) {
+        const uint8_t r = c->krow[b];
+        if (r < EXO_NU) {
+            c->u[r] = c->kram[EXO_KRAM_RESULT(b, c->k_rows)];
+        }
+    }
 }
 #endif
 
@@ -83,37 +108,54 @@ void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
         c->u[r] = (int16_t)(f >= 0.0f ? f + 0.5f : f - 0.5f);
     }
 #else
-    for (uint8_t r = 0; r < EXO_NU; r++) {
-        c->u[r] = 0;
-    }
     if (c->k_loaded != (uint8_t)(period + 1u) && !exo_control_load_period(c, T, period)) {
+        memset(c->u, 0, sizeof c->u);
         return; /* all zero; the app latches the table fault (exo_app_background) */
     }
-    const uint8_t q = c->k_shift;
-    const uint8_t n = c->k_rows;
-    int32_t acc[4];
-    for (uint8_t b = 0; b < n;) {
+    if (c->k_partial) {
+        gain_product_partial(c);
+        return;
+    }
+#if EXO_MAX_ACTIVE == EXO_NU
+    {
         /* exo_design.h states the bound on each row's sum; it holds because every state is
          * clamped to the limits it was computed from.  The bias makes the kernel's sum of
-         * k * (x + 2^15) the exact sum of k * x, plus the rounding of the shift below. */
-        const uint8_t g = (uint8_t)(b + 4u <= n ? 4u : 2u);
-        acc[0] = (int32_t)c->kbias[b];
-        acc[1] = (int32_t)c->kbias[b + 1u];
-        acc[2] = (int32_t)c->kbias[(uint8_t)(b + 2u) % EXO_KRAM_ROWS]; /* unused if g == 2 */
-        acc[3] = (int32_t)c->kbias[(uint8_t)(b + 3u) % EXO_KRAM_ROWS];
-        if (g == 4u) {
-            hal_dot4_i16(&c->kram[(uint16_t)b * EXO_NX], c->x, acc);
-        } else {
-            hal_dot2_i16(&c->kram[(uint16_t)b * EXO_NX], c->x, acc);
-        }
-        for (uint8_t h = 0; h < g; h++) {
-            const uint8_t r = c->krow[b + h];
-            if (r < EXO_NU) {
-                c->u[r] = exo_clamp16(-exo_rshift_floor(acc[h], q), EXO_FORCE_LIMIT);
-            }
-        }
-        b = (uint8_t)(b + g);
+         * k * (x + 2^15) the exact sum of k * x, plus the rounding of the shift. */
+        hal_gain_rows(c->kram, c->x);
+        /* every ESA active: the rows are ESAs 0, 1, ... in order (a padding row, odd
+         * EXO_NU, is the last), at places known at compile time */
+#define EXO_U_FROM_ROW(r) c->u[r] = c->kram[EXO_KRAM_RESULT(r, EXO_KRAM_ROWS)]
+        EXO_U_FROM_ROW(0);
+#if EXO_NU > 1
+        EXO_U_FROM_ROW(1);
+#endif
+#if EXO_NU > 2
+        EXO_U_FROM_ROW(2);
+#endif
+#if EXO_NU > 3
+        EXO_U_FROM_ROW(3);
+#endif
+#if EXO_NU > 4
+        EXO_U_FROM_ROW(4);
+#endif
+#if EXO_NU > 5
+        EXO_U_FROM_ROW(5);
+#endif
+#if EXO_NU > 6
+        EXO_U_FROM_ROW(6);
+#endif
+#if EXO_NU > 7
+        EXO_U_FROM_ROW(7);
+#endif
+#if EXO_NU > 8
+        EXO_U_FROM_ROW(8);
+#endif
+#if EXO_NU > 9
+#error "more ESAs than the copy above knows"
+#endif
+#undef EXO_U_FROM_ROW
     }
+#endif
 #endif
 }
 
@@ -141,12 +183,24 @@ void exo_sensor_predict_all(exo_control_t *c) {
     }
 }
 
-uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
-                         uint16_t *first_bad) {
-    *first_bad = c->first_bad;
-    exo_gain_product(c, T, period);
-    return c->n_bad;
+#if EXO_SWITCH_SLEW > 0
+uint8_t exo_slew_limit(int16_t *u, const int16_t *prev) {
+    uint8_t n = 0;
+    for (uint8_t r = 0; r < EXO_NU; r++) {
+        /* |prev| <= EXO_FORCE_LIMIT and the slew is below it: no overflow */
+        const int16_t hi = (int16_t)(prev[r] + EXO_SWITCH_SLEW);
+        const int16_t lo = (int16_t)(prev[r] - EXO_SWITCH_SLEW);
+        if (u[r] > hi) {
+            u[r] = hi;
+            n++;
+        } else if (u[r] < lo) {
+            u[r] = lo;
+            n++;
+        }
+    }
+    return n;
 }
+#endif
 
 uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse) {
     return exo_duty_inline((uint16_t)hal_flash_i32(&T->duty_gain),

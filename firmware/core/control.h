@@ -17,6 +17,20 @@ typedef struct {
 /* Rows of the SRAM gain buffer: the most ESAs any period drives, rounded up to a pair (the
  * kernels compute 4 or 2 rows per pass over x_hat; an odd row is paired with a zero row). */
 #define EXO_KRAM_ROWS ((EXO_MAX_ACTIVE + 1u) & ~1u)
+/* A gain as the kernel stores it: k + 2^15 as uint16 (the bits of k with the top one
+ * flipped), in an int16 word. */
+#define EXO_KRAM_GAIN(k) ((int16_t)(uint16_t)((uint16_t)(k) ^ 0x8000u))
+/* The kernel's input (hal_gain_rows): the first group's size, then per group its block: a
+ * starting value a row (2 words), the gains (EXO_KRAM_GAIN), a tail word (q, next group's
+ * size), one result word a row.  The group starting at row b (a multiple of 4) begins at word
+ * EXO_KRAM_BLOCK(b): each earlier group of 4 took 4 EXO_NX + 13 words. */
+#define EXO_KRAM_BLOCK(b) (1u + (uint16_t)(b) * (EXO_NX + 3u) + (uint16_t)(b) / 4u)
+#define EXO_KRAM_WORDS (EXO_KRAM_BLOCK(EXO_KRAM_ROWS) + (EXO_KRAM_ROWS % 4u ? 1u : 0u))
+/* Where row b's result lies (b < the rows in use, n): in the block of its group of
+ * EXO_KRAM_GROUP(b, n) rows, after the starting values, the gains and the tail. */
+#define EXO_KRAM_GROUP(b, n) (((b) & ~3u) + 4u <= (n) ? 4u : 2u)
+#define EXO_KRAM_RESULT(b, n) \
+    (EXO_KRAM_BLOCK((b) & ~3u) + EXO_KRAM_GROUP(b, n) * (EXO_NX + 2u) + 1u + ((b) & 3u))
 #endif
 
 typedef struct {
@@ -34,11 +48,13 @@ typedef struct {
     /* The loaded period's active gain rows, copied from flash (exo_control_load_period):
      * SRAM loads cost 2 cycles a byte against LPM's 3, and the rows of a group of 4 (the
      * last group 2) are interleaved (k[r0][0], k[r1][0], .., k[r0][1], ..) so that the
-     * kernel reads each x_j once per group. */
-    int16_t kram[EXO_KRAM_ROWS * EXO_NX];
-    uint32_t kbias[EXO_KRAM_ROWS]; /* -2^15 sum_j k[row][j] + rounding, mod 2^32 (hal_dot4_i16) */
+     * kernel reads each x_j once per group; each group's block also holds the rows'
+     * starting values -2^15 sum_j k[row][j] + rounding (mod 2^32), q and the rows' results
+     * (EXO_KRAM_BLOCK). */
+    int16_t kram[EXO_KRAM_WORDS];
     uint8_t krow[EXO_KRAM_ROWS];   /* the ESA of each buffer row; EXO_NU for a padding row */
     uint8_t k_rows;                /* buffer rows in use (even) */
+    uint8_t k_partial;             /* the loaded period leaves some ESAs inactive */
     uint8_t k_shift;               /* K_shift of the loaded period */
     uint8_t k_loaded;              /* loaded period + 1; 0: none (a zeroed struct) */
 #endif
@@ -58,39 +74,6 @@ int16_t exo_count_to_y(uint16_t count, int16_t zero);
 #else
 #define EXO_ALWAYS_INLINE inline
 #endif
-
-/* Round-to-nearest arithmetic right shift (gcc and avr-gcc shift signed values
- * arithmetically; the build is gcc-only, see docs/firmware.md).  Whole bytes first: on the
- * AVR a shift by 8 or 16 is a register move, any other count a loop of 5 cycles a bit. */
-static EXO_ALWAYS_INLINE int32_t exo_rshift_round(int32_t v, uint8_t q) {
-    if (q == 0) {
-        return v;
-    }
-    v += (int32_t)1 << (q - 1u);
-    if (q >= 16u) {
-        v >>= 16;
-        q = (uint8_t)(q - 16u);
-    }
-    if (q >= 8u) {
-        v >>= 8;
-        q = (uint8_t)(q - 8u);
-    }
-    return v >> q;
-}
-
-/* v >> q, arithmetic (floor): exo_rshift_round without its rounding term, for sums that
- * already include it.  Whole bytes first, as there. */
-static EXO_ALWAYS_INLINE int32_t exo_rshift_floor(int32_t v, uint8_t q) {
-    if (q >= 16u) {
-        v >>= 16;
-        q = (uint8_t)(q - 16u);
-    }
-    if (q >= 8u) {
-        v >>= 8;
-        q = (uint8_t)(q - 8u);
-    }
-    return v >> q;
-}
 
 /* a + b clamped to [-lim, lim], in 16-bit arithmetic (int32 costs twice the instructions
  * on the AVR).  Same result as clamping the exact sum: an overflowed sum is beyond lim on
@@ -165,11 +148,6 @@ void exo_sensor_sample(exo_control_t *c, uint8_t i, uint16_t count);
 /* No samples this tick (an overrun skipped the sequence): predict every sensor. */
 void exo_sensor_predict_all(exo_control_t *c);
 
-/* u = -K^period x_hat on the active rows, saturated.  Returns the number of sensors of this
- * tick outside the ADC window (*first_bad the first, 0xFFFF if none). */
-uint8_t exo_control_step(exo_control_t *c, const exo_tables_t *T, uint8_t period,
-                         uint16_t *first_bad);
-
 /* Copy period's active gain rows from flash into the SRAM buffer and read them back
  * against flash; returns 0 (buffer marked unloaded) on a mismatch or a bad period.  About
  * 6 000 cycles for 8 x 32 gains: the back end calls it at boot and in idle time after a
@@ -185,25 +163,49 @@ void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period);
  * the map's constants (exo_design.h: duty_gain < 2^16, FORCE_LIMIT * duty_gain + duty_offset
  * < 2^32).  Inline, with the constants cached in exo_control_t by the tick: 8 calls with two
  * flash reads each cost ~130 cycles a channel. */
+static EXO_ALWAYS_INLINE uint16_t exo_duty_of_mag(uint16_t gain, uint32_t offset, uint16_t mag) {
+    uint32_t d = hal_mul_u16_add(mag, gain, offset);
+#if EXO_DUTY_SHIFT >= 16
+    /* the high word first: avr-gcc shifts a uint32 by 20 with a 20-pass loop */
+    return (uint16_t)((uint16_t)(d >> 16) >> (EXO_DUTY_SHIFT - 16));
+#else
+    return (uint16_t)(d >> EXO_DUTY_SHIFT);
+#endif
+}
+
+/* The same for a force the gain product saturated (|u| <= EXO_FORCE_LIMIT): no clamp is
+ * needed, the map is monotone and takes full force to exactly EXO_PWM_TOP (codegen;
+ * test_core checks both), which saves the step two compares a channel. */
+static EXO_ALWAYS_INLINE uint16_t exo_duty_saturated(uint16_t gain, uint32_t offset, int16_t u,
+                                                     uint8_t *reverse) {
+    *reverse = (uint8_t)(u < 0);
+    if (u == 0) {
+        return 0; /* no offset for a zero command: the bridge really is off */
+    }
+    return exo_duty_of_mag(gain, offset, u < 0 ? (uint16_t)(0u - (uint16_t)u) : (uint16_t)u);
+}
+
 static EXO_ALWAYS_INLINE uint16_t exo_duty_inline(uint16_t gain, uint32_t offset, int16_t u,
                                                   uint8_t *reverse) {
     *reverse = (uint8_t)(u < 0);
     if (u == 0) {
-        return 0; /* no offset for a zero command: the bridge really is off */
+        return 0;
     }
     uint16_t mag = u < 0 ? (uint16_t)(-(int32_t)u) : (uint16_t)u;
     if (mag > EXO_FORCE_LIMIT) {
         mag = EXO_FORCE_LIMIT;
     }
-    uint32_t d = (uint32_t)mag * gain + offset;
-#if EXO_DUTY_SHIFT >= 16
-    /* the high word first: avr-gcc shifts a uint32 by 20 with a 20-pass loop */
-    uint16_t duty = (uint16_t)((uint16_t)(d >> 16) >> (EXO_DUTY_SHIFT - 16));
-#else
-    uint16_t duty = (uint16_t)(d >> EXO_DUTY_SHIFT);
-#endif
+    const uint16_t duty = exo_duty_of_mag(gain, offset, mag);
     return duty > EXO_PWM_TOP ? (uint16_t)EXO_PWM_TOP : duty;
 }
+
+#if EXO_SWITCH_SLEW > 0
+#if EXO_SWITCH_SLEW >= EXO_FORCE_LIMIT
+#error "EXO_SWITCH_SLEW must be below the force limit (prev +- slew fits int16)"
+#endif
+/* u[r] clamped to prev[r] +- EXO_SWITCH_SLEW for every ESA; returns how many needed it. */
+uint8_t exo_slew_limit(int16_t *u, const int16_t *prev);
+#endif
 
 /* Force (LSB) -> PWM duty 0..EXO_PWM_TOP and direction (1 = reverse, negative force). */
 uint16_t exo_force_to_duty(int16_t u, const exo_tables_t *T, uint8_t *reverse);

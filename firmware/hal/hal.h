@@ -53,6 +53,10 @@ static inline void exo_sensor_sample_isr(uint8_t sensor, uint16_t count) {
 
 /* H-bridges: duty 0..EXO_PWM_TOP, reverse = direction pin level, and the common enable. */
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse);
+/* Every bridge at once, the control step's update: duty[i] (0..EXO_PWM_TOP, which the
+ * caller guarantees: the AVR back end writes it unchecked, 8 compares fewer in the step)
+ * for channel i, bit i of reverse its direction pin. */
+void hal_pwm_write_all(const uint16_t *duty, uint16_t reverse);
 void hal_enable_write(uint8_t on);
 /* The safe state: every duty 0, every direction low, enable low. */
 void hal_outputs_off(void);

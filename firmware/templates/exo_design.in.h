@@ -31,10 +31,18 @@
 #define EXO_NP {{ np }}u
 #define EXO_N_ORDER {{ n_order }}u
 #define EXO_MAX_ACTIVE {{ max_active }}u /* most ESAs driven in any period */
+/* After a period switch each ESA's force changes by at most EXO_SWITCH_SLEW LSB a tick, until
+ * none needs the limit, at most EXO_SWITCH_MAX_TICKS ticks (0: no limit; codegen
+ * _switch_slew: the designer's certified jump spread over the transition) */
+#define EXO_SWITCH_SLEW {{ switch_slew }}
+#define EXO_SWITCH_MAX_TICKS {{ switch_max_ticks }}u
 {% if number_format == "float" %}
 #define EXO_NUMBER_FORMAT_FLOAT 1
 {% else %}
 #define EXO_NUMBER_FORMAT_FIXED 1
+{% if k_shift_all is not none %}
+#define EXO_K_SHIFT_ALL {{ k_shift_all }} /* every period's K_shift (the AVR kernel unrolls it) */
+{% endif %}
 {% endif %}
 
 #define EXO_CONTROL_RATE_HZ {{ rate }}u

@@ -1,5 +1,5 @@
 /* Bit-exactness of the core's arithmetic on the real AVR core (run in simavr): the assembly
- * dot products (flash, and the gain product's SRAM kernels), the rounding shifts and
+ * dot products (flash, and the gain product's SRAM kernel), the rounding shifts and
  * clamps, the estimator and the gain product, against expected values computed in Python
  * with the same integer semantics (tests/test_firmware_avr_arith.py writes
  * avr_selftest_cases.h).  Prints one line on USART0, "selftest ok N" or the first mismatch,
@@ -46,33 +46,55 @@ int main(void) {
             bad = 1;
         }
     }
-    /* the gain product's kernels (2 and 4 interleaved rows, x offset by 2^15, modulo 2^32)
-     * on the same extreme and random rows, against a plain C sum (avr-gcc's 16x16->32
-     * multiply), every group of consecutive cases sharing the first case's x */
-    static int16_t kg[4 * DOT_LEN];
-    for (uint8_t g = 2; g <= 4 && !bad; g = (uint8_t)(g + 2u)) {
-        for (int i = 0; i + g <= N_DOT && !bad; i++, n++) {
-            int32_t acc[4];
-            uint32_t want[4];
-            for (uint8_t h = 0; h < g; h++) {
-                uint32_t sum = 0;
-                want[h] = 0;
-                for (int j = 0; j < DOT_LEN; j++) {
-                    int16_t k = (int16_t)pgm_read_word(&dot_k[i + h][j]);
-                    kg[g * j + h] = k;
-                    sum += (uint32_t)(int32_t)k;
-                    want[h] += (uint32_t)((int32_t)k * dot_x[i][j]);
+    /* the gain product's kernel on chains of groups (4, 2, 4+4, 4+2 rows: the sum of x'
+     * once in the first group or a pass of its own, reused by the next) of consecutive
+     * extreme and random rows sharing the first row's x, every starting value different
+     * (the sums wrap modulo 2^32 as the kernel's do), against a plain C evaluation of
+     * -floor(a / 2^q) clamped (avr-gcc's own 16x16->32 multiply); q the unrolled one when
+     * the header fixes it, else 0..20 */
+    static int16_t blk[1 + 2 * (4 * DOT_LEN + 13)];
+    static const uint8_t chains[4][2] = {{4, 0}, {2, 0}, {4, 4}, {4, 2}};
+    for (uint8_t ch = 0; ch < 4 && !bad; ch++) {
+        const uint8_t rows = (uint8_t)(chains[ch][0] + chains[ch][1]);
+        for (int i = 0; i + rows <= N_DOT && !bad; i++, n++) {
+#if defined(EXO_K_SHIFT_ALL)
+            const uint8_t q = EXO_K_SHIFT_ALL;
+#else
+            const uint8_t q = (uint8_t)(i % 21);
+#endif
+            int16_t want[8];
+            int16_t *b = blk;
+            *b++ = chains[ch][0];
+            uint8_t row = 0;
+            int16_t *res[2];
+            for (uint8_t gi = 0; gi < 2 && chains[ch][gi]; gi++) {
+                const uint8_t g = chains[ch][gi];
+                for (uint8_t h = 0; h < g; h++, row++) {
+                    uint32_t sum = 0, dot = 0;
+                    for (int j = 0; j < DOT_LEN; j++) {
+                        int16_t k = (int16_t)pgm_read_word(&dot_k[i + row][j]);
+                        b[2 * g + g * j + h] = (int16_t)(uint16_t)((uint16_t)k ^ 0x8000u);
+                        sum += (uint32_t)(int32_t)k;
+                        dot += (uint32_t)((int32_t)k * dot_x[i][j]);
+                    }
+                    const uint32_t extra = (uint32_t)(i + 1) * 2654435761ul * (row + 1u);
+                    const uint32_t bias = extra - sum * 32768u;
+                    b[2 * h] = (int16_t)(uint16_t)bias;
+                    b[2 * h + 1] = (int16_t)(uint16_t)(bias >> 16);
+                    int32_t v = (int32_t)(extra + dot) >> q;
+                    want[row] = (int16_t)(v > EXO_FORCE_LIMIT ? -EXO_FORCE_LIMIT
+                                          : v < -EXO_FORCE_LIMIT ? EXO_FORCE_LIMIT : -v);
                 }
-                acc[h] = (int32_t)(0u - sum * 32768u);
+                const uint8_t next = gi == 0 ? chains[ch][1] : 0;
+                b[2 * g + g * DOT_LEN] = (int16_t)(uint16_t)(q | (uint16_t)next << 8);
+                res[gi] = &b[2 * g + g * DOT_LEN + 1];
+                b += 3 * g + g * DOT_LEN + 1;
             }
-            if (g == 4) {
-                hal_dot4_i16(kg, dot_x[i], acc);
-            } else {
-                hal_dot2_i16(kg, dot_x[i], acc);
-            }
-            for (uint8_t h = 0; h < g && !bad; h++) {
-                if ((uint32_t)acc[h] != want[h]) {
-                    fail(g == 4 ? "dot4" : "dot2", i * 4 + h, (long)acc[h], (long)want[h]);
+            hal_gain_rows(blk, dot_x[i]);
+            for (uint8_t r = 0; r < rows && !bad; r++) {
+                int16_t got = r < chains[ch][0] ? res[0][r] : res[1][r - chains[ch][0]];
+                if (got != want[r]) {
+                    fail("gain_rows", i * 16 + ch * 8 + r, got, want[r]);
                     bad = 1;
                 }
             }

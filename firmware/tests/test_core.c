@@ -160,6 +160,16 @@ static void test_saturation_and_duty(void) {
         prev = d;
     }
     CHECK(monotone, "duty grows with force");
+    /* the step's conversion leaves out both clamps for saturated forces: same duty */
+    const uint16_t gain = (uint16_t)T->duty_gain;
+    const uint32_t offset = (uint32_t)T->duty_offset;
+    int same = 1;
+    for (int32_t u = -EXO_FORCE_LIMIT; u <= EXO_FORCE_LIMIT; u++) {
+        uint8_t r1, r2;
+        uint16_t d = exo_duty_saturated(gain, offset, (int16_t)u, &r1);
+        same &= d == exo_force_to_duty((int16_t)u, T, &r2) && r1 == r2 && d <= EXO_PWM_TOP;
+    }
+    CHECK(same, "unclamped duty of a saturated force equals the clamped map's");
     printf("ok saturation_and_duty\n");
 }
 

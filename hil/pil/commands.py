@@ -82,6 +82,7 @@ def timing_summary(rep: dict[str, Any], rate_hz: float) -> dict[str, Any]:
         "simulated_s": rep["cycles"] / f_cpu,
         "wall_s": rep["wall_s"],
         "step_profile": rep.get("step_profile", [])[:10],
+        "max_step_profile": rep.get("max_step_profile", [])[:10],
     }
 
 

@@ -169,6 +169,10 @@ typedef struct {
     sym_t *objs;
     size_t n_objs;
     uint64_t *func_cycles; /* cycles spent in each function while inside the step */
+    /* the same for the step in progress and for the longest step: the worst case is what
+     * the budget is about, and the mean profile hides what only some steps do */
+    uint32_t *cur_func_cycles, *max_func_cycles;
+    uint32_t max_step;
     avr_cycle_count_t prof_last;
     size_t prof_func;
     const char *read_syms[16];
@@ -744,7 +748,9 @@ static void load_elf_symbols(const char *file)
     close(fd);
     qsort(H.funcs, H.n_funcs, sizeof *H.funcs, cmp_sym);
     H.func_cycles = calloc(H.n_funcs + 1, sizeof *H.func_cycles);
-    if (!H.func_cycles)
+    H.cur_func_cycles = calloc(H.n_funcs + 1, sizeof *H.cur_func_cycles);
+    H.max_func_cycles = calloc(H.n_funcs + 1, sizeof *H.max_func_cycles);
+    if (!H.func_cycles || !H.cur_func_cycles || !H.max_func_cycles)
         die("out of memory");
 }
 
@@ -925,6 +931,12 @@ static int cmp_prof(const void *a, const void *b)
     return (x < y) - (x > y);
 }
 
+static int cmp_prof_max(const void *a, const void *b)
+{
+    uint32_t x = H.max_func_cycles[*(const size_t *)a], y = H.max_func_cycles[*(const size_t *)b];
+    return (x < y) - (x > y);
+}
+
 static void write_report(const char *reason, double wall_s)
 {
     struct timespec c1;
@@ -1002,7 +1014,15 @@ static void write_report(const char *reason, double wall_s)
             fprintf(f, "%s{\"function\": \"%s\", \"cycles_per_step\": %.1f}", i ? ", " : "",
                     idx[i] < H.n_funcs ? H.funcs[idx[i]].name : "?",
                     (double)H.func_cycles[idx[i]] / (double)H.n_steps);
+        fprintf(f, "],\n  \"max_step_profile\": [");
+        qsort(idx, H.n_funcs + 1, sizeof *idx, cmp_prof_max);
+        for (size_t i = 0; i < 25 && i <= H.n_funcs && H.max_func_cycles[idx[i]]; i++)
+            fprintf(f, "%s{\"function\": \"%s\", \"cycles\": %u}", i ? ", " : "",
+                    idx[i] < H.n_funcs ? H.funcs[idx[i]].name : "?",
+                    (unsigned)H.max_func_cycles[idx[i]]);
         free(idx);
+    } else {
+        fprintf(f, "],\n  \"max_step_profile\": [");
     }
     fprintf(f, "],\n");
     fprintf(f, "  \"symbols\": {");
@@ -1144,6 +1164,7 @@ int main(int argc, char **argv)
             if (H.in_step) {
                 /* Charge the cycles since the last instruction to where it ran. */
                 H.func_cycles[H.prof_func] += H.avr->cycle - H.prof_last;
+                H.cur_func_cycles[H.prof_func] += (uint32_t)(H.avr->cycle - H.prof_last);
                 H.prof_last = H.avr->cycle;
                 H.prof_func = func_at(H.avr->pc);
             }
@@ -1164,6 +1185,12 @@ int main(int argc, char **argv)
                         die("out of memory");
                 }
                 H.step_cycles[H.n_steps++] = (uint32_t)(H.avr->cycle - H.step_t0);
+                if (H.step_cycles[H.n_steps - 1] > H.max_step) {
+                    H.max_step = H.step_cycles[H.n_steps - 1];
+                    memcpy(H.max_func_cycles, H.cur_func_cycles,
+                           (H.n_funcs + 1) * sizeof *H.max_func_cycles);
+                }
+                memset(H.cur_func_cycles, 0, (H.n_funcs + 1) * sizeof *H.cur_func_cycles);
                 /* --provenance: per step, its start cycle and, per channel, the exchange whose
                  * code the step could have read last (what the ADC ISR had fetched). */
                 if (H.prov) {

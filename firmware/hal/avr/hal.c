@@ -65,13 +65,21 @@ static uint8_t rx_buf[RX_SIZE];
 static volatile uint8_t rx_head, rx_tail;
 static volatile uint8_t rx_overflow;
 
+/* The pin map (exo_design.h); hal_pwm_write_all indexes it with constants, so that every
+ * register address folds into the code. */
+static const uint8_t pwm_timer[EXO_NU] = EXO_PWM_TIMERS;
+static const char pwm_chan[EXO_NU] = EXO_PWM_CHANNELS;
+static const char dir_port_name[EXO_NU] = EXO_DIR_PORTS;
+static const uint8_t dir_bit[EXO_NU] = EXO_DIR_BITS;
+
 static volatile uint16_t *ocr[EXO_NU];
 static volatile uint8_t *tccra[EXO_NU];
 static uint8_t com_bit[EXO_NU];
 static volatile uint8_t *dir_port[EXO_NU];
 static uint8_t dir_mask[EXO_NU];
 
-static volatile uint8_t *port_of(char port) {
+/* Inline: with a constant port (hal_pwm_write_all) the switch folds to the address. */
+static inline __attribute__((always_inline)) volatile uint8_t *port_of(char port) {
     switch (port) {
     case 'A': return &PORTA;
     case 'B': return &PORTB;
@@ -122,17 +130,13 @@ static void timers_pwm_init(void) {
     ICR5 = EXO_PWM_TOP;
     TCCR5B = _BV(WGM53) | _BV(WGM52) | _BV(CS50);
 #endif
-    static const uint8_t timers[EXO_NU] = EXO_PWM_TIMERS;
-    static const char chans[EXO_NU] = EXO_PWM_CHANNELS;
     static const char ports[EXO_NU] = EXO_PWM_PORTS;
     static const uint8_t bits[EXO_NU] = EXO_PWM_BITS;
-    static const char dports[EXO_NU] = EXO_DIR_PORTS;
-    static const uint8_t dbits[EXO_NU] = EXO_DIR_BITS;
     for (uint8_t i = 0; i < EXO_NU; i++) {
-        pwm_channel_init(i, timers[i], chans[i]);
+        pwm_channel_init(i, pwm_timer[i], pwm_chan[i]);
         make_output(port_of(ports[i]), (uint8_t)_BV(bits[i]));
-        dir_port[i] = port_of(dports[i]);
-        dir_mask[i] = (uint8_t)_BV(dbits[i]);
+        dir_port[i] = port_of(dir_port_name[i]);
+        dir_mask[i] = (uint8_t)_BV(dir_bit[i]);
         make_output(dir_port[i], dir_mask[i]);
     }
 #if defined(EXO_HAS_ENABLE)
@@ -262,6 +266,70 @@ void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
     }
 }
 
+static inline __attribute__((always_inline)) volatile uint16_t *ocr_of(uint8_t timer, char ch) {
+    if (timer == 3u) {
+        return ch == 'A' ? &OCR3A : (ch == 'B' ? &OCR3B : &OCR3C);
+    }
+    if (timer == 4u) {
+        return ch == 'A' ? &OCR4A : (ch == 'B' ? &OCR4B : &OCR4C);
+    }
+    return ch == 'A' ? &OCR5A : (ch == 'B' ? &OCR5B : &OCR5C);
+}
+
+/* hal_pwm_write for channel i, a constant: direct register accesses (SBI/CBI on the low
+ * ports) instead of the tables' pointers, ~20 cycles a channel instead of ~70. */
+static inline __attribute__((always_inline)) void pwm_write_const(uint8_t i, uint16_t duty,
+                                                                   uint8_t reverse) {
+    volatile uint8_t *dp = port_of(dir_port_name[i]);
+    const uint8_t dm = (uint8_t)_BV(dir_bit[i]);
+    volatile uint16_t *o = ocr_of(pwm_timer[i], pwm_chan[i]);
+    volatile uint8_t *tc = pwm_timer[i] == 3u ? &TCCR3A : (pwm_timer[i] == 4u ? &TCCR4A : &TCCR5A);
+    const uint8_t com = (uint8_t)_BV(7 - 2 * (pwm_chan[i] - 'A'));
+    if (reverse) {
+        *dp |= dm;
+    } else {
+        *dp &= (uint8_t)~dm;
+    }
+    if (duty == 0) {
+        *tc &= (uint8_t)~com;
+        *o = 0;
+    } else {
+        *o = duty; /* <= EXO_PWM_TOP: hal_pwm_write_all's contract */
+        *tc |= com;
+    }
+}
+
+#if EXO_NU > 9
+#error "more bridges than the Mega's nine 16-bit PWM outputs"
+#endif
+void hal_pwm_write_all(const uint16_t *duty, uint16_t reverse) {
+    pwm_write_const(0, duty[0], (uint8_t)((reverse & 1u) != 0));
+#if EXO_NU > 1
+    pwm_write_const(1, duty[1], (uint8_t)((reverse & (1u << 1)) != 0));
+#endif
+#if EXO_NU > 2
+    pwm_write_const(2, duty[2], (uint8_t)((reverse & (1u << 2)) != 0));
+#endif
+#if EXO_NU > 3
+    pwm_write_const(3, duty[3], (uint8_t)((reverse & (1u << 3)) != 0));
+#endif
+#if EXO_NU > 4
+    pwm_write_const(4, duty[4], (uint8_t)((reverse & (1u << 4)) != 0));
+#endif
+#if EXO_NU > 5
+    pwm_write_const(5, duty[5], (uint8_t)((reverse & (1u << 5)) != 0));
+#endif
+#if EXO_NU > 6
+    pwm_write_const(6, duty[6], (uint8_t)((reverse & (1u << 6)) != 0));
+#endif
+#if EXO_NU > 7
+    pwm_write_const(7, duty[7], (uint8_t)((reverse & (1u << 7)) != 0));
+#endif
+#if EXO_NU > 8
+    pwm_write_const(8, duty[8], (uint8_t)((reverse & (1u << 8)) != 0));
+#endif
+}
+
 void hal_enable_write(uint8_t on) {
 #if defined(EXO_HAS_ENABLE)
     volatile uint8_t *p = port_of(EXO_ENABLE_PORT);
@@ -353,8 +421,9 @@ void hal_watchdog_kick(void) { wdt_reset(); }
 const exo_tables_t *hal_tables(void) { return &exo_tables; }
 
 /* Stack high-water mark: the painted bytes between the end of .bss and the lowest stack
- * address reached are still HAL_AVR_STACK_PAINT.  Scanned a few bytes per call, in the
- * main loop's idle time, so that no tick pays for a whole scan. */
+ * address reached are still HAL_AVR_STACK_PAINT.  Scanned 4 bytes per call, in the main
+ * loop's idle time, so that no tick pays for a whole scan and the loop notices the tick
+ * soon (16 bytes a call made the tick wait up to ~600 cycles for the step to start). */
 uint16_t hal_avr_stack_free;
 static uint8_t *scan_ptr;
 
@@ -362,7 +431,7 @@ void hal_avr_stack_scan_step(void) {
     if (scan_ptr == 0) {
         scan_ptr = &_end;
     }
-    for (uint8_t k = 0; k < 16u; k++) {
+    for (uint8_t k = 0; k < 4u; k++) {
         if (*scan_ptr != HAL_AVR_STACK_PAINT || scan_ptr >= (uint8_t *)RAMEND) {
             hal_avr_stack_free = (uint16_t)(scan_ptr - &_end);
             scan_ptr = &_end;

@@ -56,39 +56,63 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     return acc;
 }
 
-/* The gain product's kernels: for h < G (G = 2, 4):
- * acc[h] += sum_j k[G j + h] * (x[j] + 2^15) modulo 2^32, j < EXO_NX, k the G rows
- * interleaved in SRAM (the loop over j is unrolled by the assembler).  The portable
- * reference in the SIL back end computes the same bits.  Why this shape, 24 cycles a term +
- * 5 per state per group (vs 35 a term for hal_flash_dot_i16):
+/* The gain product's kernel: every group of G = 4 or 2 rows of the loaded period, each in
+ * one pass over x.  blk (int16 words): the first group's G, then per group its block: the
+ * G rows' starting values (uint32, little-endian), their gains interleaved and offset,
+ * k'[G j + h] = k + 2^15 as uint16 (j < EXO_NX), a tail word (low byte the shift q, high
+ * byte the next group's G, 0 after the last), then G result words:
+ * result[h] = -floor(a_h / 2^q) clamped to +-EXO_FORCE_LIMIT with
+ * a_h = bias[h] + sum_j k[G j + h] * (x[j] + 2^15) modulo 2^32.  The portable reference in
+ * the SIL back end (hal_gain_rows) computes the same bits.  Why this shape, 23 cycles a
+ * term + 5 per state per group (+ 3 per state once) (vs 35 a term for hal_flash_dot_i16):
  * - SRAM gains (the core copies the period's rows): LD is 2 cycles, LPM 3;
  * - x_j is loaded (and offset) once for the G rows;
- * - x + 2^15 is unsigned, so kl * x'l and kl * x'h are plain MULs, and only kh * x'l needs
- *   the sign correction (SBC) of a signed product added in the middle of the accumulator;
- * - kh * x'h (signed, bits 16-31) and kl * x'l (unsigned, bits 0-15) do not overlap: they
- *   are added as one 32-bit word (MOVW + 4 adds instead of 2 + 4);
- * - no loop counter, no branch: the body is repeated n times (.rept), 2.4 KB of flash.
- * The caller's starting value -2^15 * sum_j k[G j + h] cancels the offset exactly.
- * G = 4 keeps 16 accumulator bytes in registers (29 of the 30 allocatable ones), which is
- * why the functions are out of line: the caller's values are saved once, around it. */
+ * - x' = x + 2^15 and k' = k + 2^15 are unsigned, so all four partial products are plain
+ *   MULs with no sign correction; sum_j k' x' = sum_j k x' + 2^15 S, S = sum_j x'_j, so
+ *   2^15 S (the same for every row) is subtracted once a row: S is summed during the first
+ *   group's pass (3 cycles a state, in the 3 registers the loop leaves), against the 256
+ *   sign corrections (SBC) of 8 x 32 signed gains;
+ * - k'h * x'h (bits 16-31) and k'l * x'l (bits 0-15) do not overlap: they are added as one
+ *   32-bit word (MOVW + 4 adds instead of 2 + 4);
+ * - no loop counter, no branch: the bodies are repeated n times (.rept), ~12 KB of flash
+ *   for the three of them (4 rows summing S, 4 rows, 2 rows);
+ * - the shift, clamp and negation run on the accumulators while they are still in
+ *   registers; everything the kernel reads or writes besides x lies in the block, in the
+ *   order the one pointer Z walks it: the loop needs all 30 allocatable registers, and
+ *   avr-gcc finds no room for a second pointer or for q (nor for accumulators that are
+ *   inputs as well as outputs);
+ * - one call for all groups: the caller's registers are saved once (~75 cycles a call).
+ * The caller's bias -2^15 * sum_j k[G j + h] (+ the rounding of the shift) cancels the x
+ * offset exactly. */
+/* the G accumulators from the block */
+#define HAL_GAIN_LOAD_ACC(acc) \
+    "ld %A[" #acc "], Z+\n\t" \
+    "ld %B[" #acc "], Z+\n\t" \
+    "ld %C[" #acc "], Z+\n\t" \
+    "ld %D[" #acc "], Z+\n\t"
 /* x_j + 2^15 into xv, once per state for the G rows */
 #define HAL_DOT_LOAD_X \
     "ld %A[xv], X+\n\t" \
     "ld %B[xv], X+\n\t" \
     "subi %B[xv], 0x80\n\t"
-/* acc += k (next gain, signed) * xv (unsigned), the partial products added in place */
+/* the same, and S += x'_j (24 bits: 32 states of < 2^16) */
+#define HAL_DOT_LOAD_X_SUM \
+    HAL_DOT_LOAD_X \
+    "add %[s0], %A[xv]\n\t" \
+    "adc %[s1], %B[xv]\n\t" \
+    "adc %[s2], %[z]\n\t"
+/* acc += k' (next gain) * xv, both unsigned, the partial products added in place */
 #define HAL_DOT_MAC(acc) \
     "ld %A[kv], Z+\n\t" \
     "ld %B[kv], Z+\n\t" \
     "mul %A[kv], %A[xv]\n\t" \
     "movw %A[t], r0\n\t" \
-    "mulsu %B[kv], %B[xv]\n\t" \
+    "mul %B[kv], %B[xv]\n\t" \
     "add %A[" #acc "], %A[t]\n\t" \
     "adc %B[" #acc "], %B[t]\n\t" \
     "adc %C[" #acc "], r0\n\t" \
     "adc %D[" #acc "], r1\n\t" \
-    "mulsu %B[kv], %A[xv]\n\t" \
-    "sbc %D[" #acc "], %[z]\n\t" \
+    "mul %B[kv], %A[xv]\n\t" \
     "add %B[" #acc "], r0\n\t" \
     "adc %C[" #acc "], r1\n\t" \
     "adc %D[" #acc "], %[z]\n\t" \
@@ -96,52 +120,271 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     "add %B[" #acc "], r0\n\t" \
     "adc %C[" #acc "], r1\n\t" \
     "adc %D[" #acc "], %[z]\n\t"
+/* S (s2 s1 s0) -> 2^15 S modulo 2^32, whose bytes are (0, s2, s0, s1) afterwards (CLR
+ * keeps the carry) */
+#define HAL_GAIN_S_TO_W \
+    "lsr %[s2]\n\t" \
+    "ror %[s1]\n\t" \
+    "ror %[s0]\n\t" \
+    "clr %[s2]\n\t" \
+    "ror %[s2]\n\t"
+/* acc -= 2^15 S */
+#define HAL_GAIN_SUB_W(acc) \
+    "sub %B[" #acc "], %[s2]\n\t" \
+    "sbc %C[" #acc "], %[s0]\n\t" \
+    "sbc %D[" #acc "], %[s1]\n\t"
+/* After the loop (Z points at the group's tail word): q into %A[xv], the next group's G
+ * into %A[t]. */
+#define HAL_GAIN_LOAD_Q \
+    "ld %A[xv], Z+\n\t" \
+    "ld %A[t], Z+\n\t"
+/* The next result word = -floor(acc / 2^q) clamped to +-EXO_FORCE_LIMIT, written at Z+.  Floor shift by q: whole
+ * bytes first (moves), then a loop of 7 cycles a bit; then the clamp on the 32-bit value
+ * and the 16-bit negation.  %A[kv] counts, %B[kv] and %B[xv] hold constants. */
+#define HAL_GAIN_OUT(acc) \
+    "mov %A[kv], %A[xv]\n\t" \
+    "cpi %A[kv], 16\n\t" \
+    "brlo 1f\n\t" \
+    "movw %A[" #acc "], %C[" #acc "]\n\t" \
+    "clr %C[" #acc "]\n\t" \
+    "sbrc %B[" #acc "], 7\n\t" \
+    "com %C[" #acc "]\n\t" \
+    "mov %D[" #acc "], %C[" #acc "]\n\t" \
+    "subi %A[kv], 16\n\t" \
+    "1:\n\t" \
+    "cpi %A[kv], 8\n\t" \
+    "brlo 2f\n\t" \
+    "mov %A[" #acc "], %B[" #acc "]\n\t" \
+    "mov %B[" #acc "], %C[" #acc "]\n\t" \
+    "mov %C[" #acc "], %D[" #acc "]\n\t" \
+    "lsl %D[" #acc "]\n\t" \
+    "sbc %D[" #acc "], %D[" #acc "]\n\t" \
+    "subi %A[kv], 8\n\t" \
+    "2:\n\t" \
+    "tst %A[kv]\n\t" \
+    "breq 4f\n\t" \
+    "3:\n\t" \
+    "asr %D[" #acc "]\n\t" \
+    "ror %C[" #acc "]\n\t" \
+    "ror %B[" #acc "]\n\t" \
+    "ror %A[" #acc "]\n\t" \
+    "dec %A[kv]\n\t" \
+    "brne 3b\n\t" \
+    "4:\n\t" \
+    "ldi %B[kv], lo8(" HAL_LIM_STR " + 1)\n\t" \
+    "ldi %B[xv], hi8(" HAL_LIM_STR " + 1)\n\t" \
+    "cp %A[" #acc "], %B[kv]\n\t" \
+    "cpc %B[" #acc "], %B[xv]\n\t" \
+    "cpc %C[" #acc "], %[z]\n\t" \
+    "cpc %D[" #acc "], %[z]\n\t" \
+    "brlt 5f\n\t" \
+    "ldi %B[kv], lo8(-" HAL_LIM_STR ")\n\t" /* acc > LIM: -LIM */ \
+    "ldi %B[xv], hi8(-" HAL_LIM_STR ")\n\t" \
+    "rjmp 7f\n\t" \
+    "5:\n\t" \
+    "ldi %B[kv], lo8(-" HAL_LIM_STR ")\n\t" \
+    "ldi %B[xv], hi8(-" HAL_LIM_STR ")\n\t" \
+    "cp %A[" #acc "], %B[kv]\n\t" \
+    "cpc %B[" #acc "], %B[xv]\n\t" \
+    "ldi %B[kv], 0xFF\n\t" \
+    "cpc %C[" #acc "], %B[kv]\n\t" \
+    "cpc %D[" #acc "], %B[kv]\n\t" \
+    "brge 6f\n\t" \
+    "ldi %B[kv], lo8(" HAL_LIM_STR ")\n\t" /* acc < -LIM: LIM */ \
+    "ldi %B[xv], hi8(" HAL_LIM_STR ")\n\t" \
+    "rjmp 7f\n\t" \
+    "6:\n\t" \
+    "clr %B[kv]\n\t" \
+    "clr %B[xv]\n\t" \
+    "sub %B[kv], %A[" #acc "]\n\t" \
+    "sbc %B[xv], %B[" #acc "]\n\t" \
+    "7:\n\t" \
+    "st Z+, %B[kv]\n\t" \
+    "st Z+, %B[xv]\n\t"
+#if defined(EXO_K_SHIFT_ALL)
+#if EXO_K_SHIFT_ALL < 8 || EXO_K_SHIFT_ALL >= 16 || (EXO_FORCE_LIMIT & 0xFF) != 0
+#error "the unrolled shift needs 8 <= EXO_K_SHIFT_ALL < 16 and a force limit with low byte 0"
+#endif
+/* Every period shifts by the same q, 8 <= q < 16 (codegen): the accumulator's top three
+ * bytes are a >> 8 exactly (a 24-bit value), the remaining q - 8 bits are shifted out
+ * unrolled, and the clamp tests t = v + LIM against [0, 2 LIM] (v = floor(a / 2^q)): 29
+ * cycles a row against ~53 for the general shift above. */
+#undef HAL_GAIN_OUT
+#define HAL_GAIN_OUT(acc) \
+    ".rept " HAL_STR(EXO_K_SHIFT_ALL) " - 8\n\t" \
+    "asr %D[" #acc "]\n\t" \
+    "ror %C[" #acc "]\n\t" \
+    "ror %B[" #acc "]\n\t" \
+    ".endr\n\t" \
+    "ldi %B[xv], hi8(" HAL_LIM_STR ")\n\t" /* t = v + LIM (LIM's low byte is 0) */ \
+    "add %C[" #acc "], %B[xv]\n\t" \
+    "adc %D[" #acc "], %[z]\n\t" \
+    "brne 5f\n\t"                          /* t >= 2^16 or t < 0: out of range */ \
+    "ldi %B[kv], lo8(2 * " HAL_LIM_STR " + 1)\n\t" \
+    "cp %B[" #acc "], %B[kv]\n\t" \
+    "ldi %B[kv], hi8(2 * " HAL_LIM_STR " + 1)\n\t" \
+    "cpc %C[" #acc "], %B[kv]\n\t" \
+    "brsh 6f\n\t"                          /* t > 2 LIM: v > LIM */ \
+    "clr %B[kv]\n\t"                       /* -v = LIM - t */ \
+    "sub %B[kv], %B[" #acc "]\n\t" \
+    "sbc %B[xv], %C[" #acc "]\n\t" \
+    "rjmp 7f\n\t" \
+    "5:\n\t" \
+    "brge 6f\n\t"          /* t >= 2^16 (S: the sign even if t overflowed 24 bits) */ \
+    "ldi %B[kv], lo8(" HAL_LIM_STR ")\n\t" /* t < 0: v < -LIM, force LIM */ \
+    "rjmp 7f\n\t" \
+    "6:\n\t"                               /* v > LIM: force -LIM */ \
+    "ldi %B[kv], lo8(-" HAL_LIM_STR ")\n\t" \
+    "ldi %B[xv], hi8(-" HAL_LIM_STR ")\n\t" \
+    "7:\n\t" \
+    "st Z+, %B[kv]\n\t" \
+    "st Z+, %B[xv]\n\t"
+#endif
 #define HAL_DOT2_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1)
 #define HAL_DOT4_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1) HAL_DOT_MAC(a2) HAL_DOT_MAC(a3)
+/* the force limit, pasted into the assembly text */
+#define HAL_STR2(v) #v
+#define HAL_STR(v) HAL_STR2(v)
+#define HAL_LIM_STR HAL_STR(EXO_FORCE_LIMIT)
 
-static __attribute__((noinline, unused)) void hal_dot2_i16(const int16_t *k, const int16_t *x,
-                                                           int32_t *acc) {
-    int32_t a0 = acc[0], a1 = acc[1];
-    int16_t kv, xv, t;
-    uint8_t z;
+/* After a group: back to x[0] for the next one. */
+#define HAL_GAIN_REWIND_X \
+    "subi r26, lo8(%[xb])\n\t" \
+    "sbci r27, hi8(%[xb])\n\t"
+
+#define HAL_DOT4_STATE_SUM HAL_DOT_LOAD_X_SUM HAL_DOT_MAC(a0) HAL_DOT_MAC(a1) HAL_DOT_MAC(a2) \
+    HAL_DOT_MAC(a3)
+#define HAL_GAIN_END4(next) \
+    "clr __zero_reg__\n\t" \
+    HAL_GAIN_LOAD_Q \
+    HAL_GAIN_SUB_W(a0) HAL_GAIN_OUT(a0) \
+    HAL_GAIN_SUB_W(a1) HAL_GAIN_OUT(a1) \
+    HAL_GAIN_SUB_W(a2) HAL_GAIN_OUT(a2) \
+    HAL_GAIN_SUB_W(a3) HAL_GAIN_OUT(a3) \
+    HAL_GAIN_REWIND_X \
+    "mov %A[kv], %A[t]\n\t" \
+    "jmp " next "\n\t"
+
+static __attribute__((noinline, unused)) void hal_gain_rows(int16_t *blk, const int16_t *x) {
+    /* every register but X and Z, placed by hand: avr-gcc's allocator does not find the
+     * assignment on its own (MUL's operands need r16-r23 for nothing here, but kv and xv
+     * are kept there for the LDI/CPI/SUBI on them) */
+    register int32_t a0 __asm__("r2"), a1 __asm__("r6"), a2 __asm__("r10"), a3 __asm__("r14");
+    register int16_t kv __asm__("r18"), xv __asm__("r20"), t __asm__("r22");
+    register uint8_t z __asm__("r24"), s0 __asm__("r25"), s1 __asm__("r28"), s2 __asm__("r29");
     __asm__ __volatile__(
         "clr %[z]\n\t"
+        "clr %[s0]\n\t"
+        "clr %[s1]\n\t"
+        "clr %[s2]\n\t"
+        "ld %A[kv], Z+\n\t" /* the first group's G */
+        "ld %B[kv], Z+\n\t"
+        "cpi %A[kv], 4\n\t"
+        "breq 11f\n\t"
+        "cpi %A[kv], 2\n\t"
+        "breq 15f\n\t"
+        "jmp 19f\n\t"
+        "15:\n\t"           /* one group of 2: S in a pass of its own */
+        "ldi %B[kv], %[n]\n\t"
+        "16:\n\t"
+        HAL_DOT_LOAD_X_SUM
+        "dec %B[kv]\n\t"
+        "brne 16b\n\t"
+        HAL_GAIN_REWIND_X
+        HAL_GAIN_S_TO_W
+        "jmp 12f\n\t"
+        "11:\n\t"           /* the first group of 4 sums S */
+        HAL_GAIN_LOAD_ACC(a0)
+        HAL_GAIN_LOAD_ACC(a1)
+        HAL_GAIN_LOAD_ACC(a2)
+        HAL_GAIN_LOAD_ACC(a3)
+        ".rept %[n]\n\t"
+        HAL_DOT4_STATE_SUM
+        ".endr\n\t"
+        HAL_GAIN_S_TO_W
+        HAL_GAIN_END4("10f")
+        "10:\n\t"           /* %A[kv]: the next group's G, 0 at the end */
+        "cpi %A[kv], 2\n\t"
+        "brne 13f\n\t"
+        "jmp 12f\n\t"
+        "13:\n\t"
+        "cpi %A[kv], 4\n\t"
+        "breq 14f\n\t"
+        "jmp 19f\n\t"
+        "14:\n\t"
+        HAL_GAIN_LOAD_ACC(a0)
+        HAL_GAIN_LOAD_ACC(a1)
+        HAL_GAIN_LOAD_ACC(a2)
+        HAL_GAIN_LOAD_ACC(a3)
+        ".rept %[n]\n\t"
+        HAL_DOT4_STATE
+        ".endr\n\t"
+        HAL_GAIN_END4("10b")
+        "12:\n\t"
+        HAL_GAIN_LOAD_ACC(a0)
+        HAL_GAIN_LOAD_ACC(a1)
         ".rept %[n]\n\t"
         HAL_DOT2_STATE
         ".endr\n\t"
         "clr __zero_reg__\n\t"
-        : [a0] "+r"(a0), [a1] "+r"(a1), [kv] "=&a"(kv), [xv] "=&a"(xv), [t] "=&r"(t),
-          [z] "=&r"(z), "+z"(k), "+x"(x)
-        : [n] "i"(EXO_NX)
+        HAL_GAIN_LOAD_Q
+        HAL_GAIN_SUB_W(a0) HAL_GAIN_OUT(a0)
+        HAL_GAIN_SUB_W(a1) HAL_GAIN_OUT(a1)
+        HAL_GAIN_REWIND_X
+        "mov %A[kv], %A[t]\n\t"
+        "jmp 10b\n\t"
+        "19:\n\t"
+        : [a0] "=&r"(a0), [a1] "=&r"(a1), [a2] "=&r"(a2), [a3] "=&r"(a3), [kv] "=&a"(kv),
+          [xv] "=&a"(xv), [t] "=&r"(t), [z] "=&r"(z), [s0] "=&r"(s0), [s1] "=&r"(s1),
+          [s2] "=&r"(s2), "+z"(blk), "+x"(x)
+        : [n] "i"(EXO_NX), [xb] "i"(2 * EXO_NX)
         : "memory");
-    acc[0] = a0;
-    acc[1] = a1;
 }
-
-static __attribute__((noinline, unused)) void hal_dot4_i16(const int16_t *k, const int16_t *x,
-                                                           int32_t *acc) {
-    int32_t a0 = acc[0], a1 = acc[1], a2 = acc[2], a3 = acc[3];
-    int16_t kv, xv, t;
-    uint8_t z;
-    __asm__ __volatile__(
-        "clr %[z]\n\t"
-        ".rept %[n]\n\t"
-        HAL_DOT4_STATE
-        ".endr\n\t"
-        "clr __zero_reg__\n\t"
-        : [a0] "+r"(a0), [a1] "+r"(a1), [a2] "+r"(a2), [a3] "+r"(a3), [kv] "=&a"(kv),
-          [xv] "=&a"(xv), [t] "=&r"(t), [z] "=&r"(z), "+z"(k), "+x"(x)
-        : [n] "i"(EXO_NX)
-        : "memory");
-    acc[0] = a0;
-    acc[1] = a1;
-    acc[2] = a2;
-    acc[3] = a3;
-}
+#undef HAL_GAIN_END4
+#undef HAL_DOT4_STATE_SUM
+#undef HAL_GAIN_SUB_W
+#undef HAL_GAIN_S_TO_W
+#undef HAL_DOT_LOAD_X_SUM
+#undef HAL_GAIN_REWIND_X
+#undef HAL_LIM_STR
+#undef HAL_STR
+#undef HAL_STR2
 #undef HAL_DOT2_STATE
 #undef HAL_DOT4_STATE
+#undef HAL_GAIN_OUT
+#undef HAL_GAIN_LOAD_Q
+#undef HAL_GAIN_LOAD_ACC
 #undef HAL_DOT_MAC
 #undef HAL_DOT_LOAD_X
+
+/* a * b + c modulo 2^32, all unsigned: the force -> duty map, 8 channels a tick.  avr-gcc
+ * calls __umulhisi3 and adds after it (~35 cycles); inline, the four products go straight
+ * into c (22 cycles). */
+static inline uint32_t hal_mul_u16_add(uint16_t a, uint16_t b, uint32_t c) {
+    uint8_t z;
+    __asm__(
+        "clr %[z]\n\t"
+        "mul %A[a], %A[b]\n\t"
+        "add %A[c], r0\n\t"
+        "adc %B[c], r1\n\t"
+        "adc %C[c], %[z]\n\t"
+        "adc %D[c], %[z]\n\t"
+        "mul %B[a], %B[b]\n\t"
+        "add %C[c], r0\n\t"
+        "adc %D[c], r1\n\t"
+        "mul %B[a], %A[b]\n\t"
+        "add %B[c], r0\n\t"
+        "adc %C[c], r1\n\t"
+        "adc %D[c], %[z]\n\t"
+        "mul %A[a], %B[b]\n\t"
+        "add %B[c], r0\n\t"
+        "adc %C[c], r1\n\t"
+        "adc %D[c], %[z]\n\t"
+        "clr __zero_reg__\n\t"
+        : [c] "+r"(c), [z] "=&r"(z)
+        : [a] "r"(a), [b] "r"(b));
+    return c;
+}
 
 /* round(a * b / 2^16) for a signed, b unsigned: the estimator's rescaling.  avr-gcc calls
  * __usmulhisi3 and shifts a 32-bit value (~45 cycles); this is 4 multiplies, 21 cycles. */

@@ -1,5 +1,6 @@
 /* AVR entry point: boot, then one exo_app_tick per Timer1 tick; the idle time frames the
- * telemetry, runs the estimator once the sensors are in, and scans the painted stack. */
+ * telemetry, runs the estimator once the sensors are in, checks the received frames for the
+ * next tick, and scans the painted stack. */
 #include <avr/io.h>
 #include <util/atomic.h>
 
@@ -14,9 +15,9 @@ AVR_MCU(F_CPU, "atmega2560");
 AVR_MCU_VOLTAGES(5000, 5000, 5000);
 #endif
 
-/* Cycles from the tick to the end of the control step (outputs written, telemetry snapshot
- * taken; Timer1 counts at F_CPU / 8, so 8-cycle resolution), for PIL and the bench: the
- * last step and the largest since boot.  The telemetry framing after it is idle-time work. */
+/* Cycles from the tick to the end of the control step (outputs written, telemetry marked
+ * due; Timer1 counts at F_CPU / 8, so 8-cycle resolution), for PIL and the bench: the last
+ * step and the largest since boot.  The telemetry frame after it is idle-time work. */
 volatile uint16_t exo_step_cycles_last;
 volatile uint16_t exo_step_cycles_max;
 
@@ -28,10 +29,11 @@ int main(void) {
         uint8_t n;
         while ((n = hal_avr_ticks_pending) == 0) {
             exo_app_estimate(); /* the sensors sampled since the last tick, if complete */
-            hal_avr_stack_scan_step();
 #if defined(EXO_CAN)
             hal_can_poll();
 #endif
+            exo_app_poll(); /* frames received since the last tick, for the next one */
+            hal_avr_stack_scan_step();
         }
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
             n = hal_avr_ticks_pending;

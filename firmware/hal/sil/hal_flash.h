@@ -20,25 +20,50 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     return acc;
 }
 
-/* The gain product's kernels (portable reference of the AVR assembly, the same result bit
- * for bit): for h < G (G = 2, 4): acc[h] += sum_j k[G j + h] * (x[j] + 2^15) modulo 2^32,
- * j < EXO_NX.  The offset makes x unsigned, which saves the AVR a sign correction per term;
- * the caller's starting value -2^15 * sum_j k[G j + h] cancels it exactly. */
-static inline void hal_dot_group(const int16_t *k, const int16_t *x, int32_t *acc, uint8_t g) {
-    for (uint8_t h = 0; h < g; h++) {
-        uint32_t a = (uint32_t)acc[h];
-        for (uint8_t j = 0; j < EXO_NX; j++) {
-            const int32_t xu = (int32_t)((uint16_t)x[j] ^ 0x8000u); /* x + 2^15, 0 .. 65535 */
-            a += (uint32_t)((int32_t)k[g * j + h] * xu);           /* |k * xu| < 2^31 */
+/* -floor(acc / 2^q) clamped to +-EXO_FORCE_LIMIT: a row's force (clamped before the
+ * negation, so that no value overflows). */
+static inline int16_t hal_gain_out(int32_t acc, uint8_t q) {
+    acc >>= q;
+    if (acc > EXO_FORCE_LIMIT) {
+        return (int16_t)-EXO_FORCE_LIMIT;
+    }
+    if (acc < -EXO_FORCE_LIMIT) {
+        return (int16_t)EXO_FORCE_LIMIT;
+    }
+    return (int16_t)-acc;
+}
+
+/* The gain product's kernel (portable reference of the AVR assembly, the same result bit
+ * for bit).  blk, int16 words: the first group's G (4 or 2), then per group: the G rows'
+ * starting values (uint32, little-endian), their gains interleaved and offset (k[G j + h]
+ * + 2^15 as uint16, j < EXO_NX), a tail word (low byte q, high byte the next group's G, 0 after the last),
+ * then G result words: result[h] = hal_gain_out(bias[h] + sum_j k[G j + h] *
+ * (x[j] + 2^15) modulo 2^32, q).  The offset makes x unsigned, which saves the AVR a sign
+ * correction per term; the caller's bias -2^15 * sum_j k[G j + h] cancels it exactly. */
+static inline void hal_gain_rows(int16_t *blk, const int16_t *x) {
+    uint8_t g = (uint8_t)blk[0];
+    int16_t *b = &blk[1];
+    while (g == 2u || g == 4u) {
+        int16_t *k = &b[2u * g];
+        const uint16_t tail = (uint16_t)k[g * EXO_NX];
+        for (uint8_t h = 0; h < g; h++) {
+            uint32_t a = (uint16_t)b[2u * h] | (uint32_t)(uint16_t)b[2u * h + 1u] << 16;
+            for (uint8_t j = 0; j < EXO_NX; j++) {
+                const int32_t xu = (int32_t)((uint16_t)x[j] ^ 0x8000u); /* x + 2^15 */
+                const int32_t kj = (int16_t)((uint16_t)k[g * j + h] ^ 0x8000u); /* k */
+                a += (uint32_t)(kj * xu); /* |k xu| < 2^31 */
+            }
+            /* gcc converts out-of-range unsigned to signed modulo 2^32 */
+            k[g * EXO_NX + 1u + h] = hal_gain_out((int32_t)a, (uint8_t)tail);
         }
-        acc[h] = (int32_t)a; /* gcc converts out-of-range unsigned to signed modulo 2^32 */
+        b = &b[3u * g + g * EXO_NX + 1u];
+        g = (uint8_t)(tail >> 8);
     }
 }
-static inline void hal_dot2_i16(const int16_t *k, const int16_t *x, int32_t *acc) {
-    hal_dot_group(k, x, acc, 2u);
-}
-static inline void hal_dot4_i16(const int16_t *k, const int16_t *x, int32_t *acc) {
-    hal_dot_group(k, x, acc, 4u);
+
+/* a * b + c modulo 2^32, all unsigned (the force -> duty map); assembly on the AVR. */
+static inline uint32_t hal_mul_u16_add(uint16_t a, uint16_t b, uint32_t c) {
+    return (uint32_t)a * b + c;
 }
 
 /* round(a * b / 2^16), a signed, b unsigned (|result| < 2^15); assembly on the AVR. */

@@ -57,6 +57,7 @@ void sil_tick(void) {
     for (uint8_t i = 0; i < EXO_NMASS; i++) {
         exo_sensor_sample_isr(i, hal_sil.adc[channel[i] & 15u]);
     }
+    exo_app_poll(); /* the board's idle loop checks the received frames before the tick */
     exo_app_tick(elapsed);
     exo_app_background();
 }
