@@ -110,15 +110,19 @@ class Lmi:
     scale: float = 1.0  # the LMI is stored multiplied by this; its multiplier divided by it
 
     def normalised(self) -> Lmi:
-        """The same LMI divided by its largest coefficient.
+        """The same LMI divided by the square root of its largest coefficient.
 
-        Why: the decay LMI carries A (entries ~1e2 after state scaling) and W W'/alpha while
-        the output LMI carries ones; at these relative scales the Newton steps near the
-        optimum lost enough accuracy that CVXOPT stalled at dual residuals 1e-5..4e-4 on most
-        proper subsets of the paper's network (measured), and with every LMI divided by its
-        largest coefficient all of them converged in 20-32 iterations to 1e-9..1e-7.
+        Why: the decay LMI's coefficients reach ~1e4 (W W'/alpha; A ~1e2 after the state
+        scaling) while the output LMI's are ones.  As built, CVXOPT stalled at dual residuals
+        1e-5..4e-4 on most proper subsets of the paper's network (measured); divided by its
+        largest coefficient, the decay LMI's feasibility tolerance became 1e4 times looser,
+        and the points converged to the boundary on modes the disturbance does not reach
+        ({7,8}: the solver's P failed its certificate, its gain certified 2.6e-5 above the
+        optimum).  The square root balances the two: on the same subsets, the 4-ESA
+        networks of the tests and {7,8}, every solve converged in 17-28 iterations and
+        certified at the SDP optimum.
         """
-        c = 1.0 / float(abs(self.F).max())
+        c = 1.0 / float(np.sqrt(abs(self.F).max()))
         terms = tuple(KronTerm(t.var, c * t.L, t.R) for t in self.terms)
         return Lmi(self.name, self.k, (c * self.F).tocsc(), c * self.F0, terms, c * self.scale)
 
