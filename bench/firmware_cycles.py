@@ -28,8 +28,9 @@ multiplies (MUL, MULSU), 2 cycles each:
   for the offset, shared by the group; no loop overhead (unrolled).  About 10 adds is the
   least that folds four 16-bit partial products into a 32-bit sum, so ~22-23 cycles a MAC
   is the practical limit of any exact 16x16->32 fixed-point product on this core.  After
-  the loop, each row's shift, clamp and negation take ~29 cycles more (unrolled when every
-  period has the same shift).
+  the loop, each row's shift, clamp and negation take ~29 cycles more when every period has
+  the same shift (unrolled), ~40 when the shifts differ but lie in 8..15 (a rotation
+  design: the byte shift, EXO_K_SHIFT_8_15), ~66 otherwise.
 
 The 8000-cycle budget (DESIGN.md) therefore leaves ``8000 / MACs`` cycles per MAC for
 everything, the PWM update and the telemetry snapshot included.

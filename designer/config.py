@@ -191,6 +191,7 @@ class PeriodsConfig(_Section):
     min_rest: int = Field(0, ge=0)
     thermal: ThermalConfig | None = None
     switching_margin: float = Field(50.0, ge=1.0)
+    switch_transition_s: Positive = 0.01
 
     @model_validator(mode="after")
     def _shapes(self) -> PeriodsConfig:

@@ -185,6 +185,9 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         # one shift for every period (8..15): the AVR kernel unrolls it (hal/avr/hal_flash.h)
         "k_shift_all": (K_shift[0] if fmt_name != "float" and len(set(K_shift)) == 1
                         and 8 <= K_shift[0] < 16 else None),
+        # shifts that differ but all lie in 8..15: the kernel's byte shift plus a short loop
+        "k_shift_8_15": (fmt_name != "float" and len(set(K_shift)) > 1
+                         and all(8 <= q < 16 for q in K_shift)),
         "est": [fmt.est_tsv, fmt.est_a, fmt.est_b],
         "adc_zero": fmt.adc_zero, "adc_min": int(d.adc["valid_min_count"]),
         "adc_max": int(d.adc["valid_max_count"]), "pos_limit": fmt.pos_limit,

@@ -53,7 +53,10 @@ def c_array(name: str, ctype: str, rows: list[list[int]] | list[int]) -> str:
 # (shift 12): codegen fixes EXO_K_SHIFT_ALL and the kernel unrolls it; a selection of 3 ESAs
 # (no period drives all 8: the scattered results, an odd row count padded).
 DESIGNS = {
+    # shifts 13 and 11: the kernel's byte shift (EXO_K_SHIFT_8_15)
     "general_shift": ([[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], 10.0, False),
+    # shifts 7 and 5: the fully general shift
+    "wide_shift": ([[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], 1e-3, False),
     "unrolled_shift": ([[1] * 8], 1.0, True),
     "three_esas": ([[0, 0, 0, 0, 1, 0, 1, 1]], 10.0, None),
 }
@@ -67,6 +70,8 @@ def test_arithmetic_is_bit_exact_on_the_avr(tmp_path: Path, variant: str) -> Non
     g = codegen(write_fixture(tmp_path / "design.json", doc), tmp_path / "gen")
     header = (g.files[0].parent / "exo_design.h").read_text()
     assert unrolled is None or ("#define EXO_K_SHIFT_ALL" in header) == unrolled
+    if variant in ("general_shift", "wide_shift"):
+        assert ("#define EXO_K_SHIFT_8_15" in header) == (variant == "general_shift")
     f = g.fmt
     n_p = len(gammas)
     rng = random.Random(7)

@@ -187,8 +187,8 @@ static void snapshot_telemetry(void) {
 #endif
 }
 
-/* The period's gains into the SRAM buffer; a copy that does not read back as the flash
- * table is the table fault (the product then gives u = 0). */
+/* The period's gains into the active SRAM buffer at boot; a copy that does not read back as
+ * the flash table is the table fault (the product then gives u = 0). */
 static void load_gains(void) {
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
     if (!exo_control_load_period(&exo_app.ctl, hal_tables(), exo_app.rot.period)) {
@@ -196,6 +196,48 @@ static void load_gains(void) {
     }
 #endif
 }
+
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+/* Idle-time work on the second gain buffer, one row a call (~2 100 cycles for 32 states, so
+ * that no idle time runs into the next tick or delays the estimator): while the active
+ * buffer holds the running period, the spare one is filled with the schedule's next period
+ * ahead of the switch; once the rotation (or a select_period) has switched, the spare one
+ * is completed if it is not yet, then made active, and the next tick applies it.  A switch
+ * whose table is ready costs the idle time after it only the flip.  SIL calls this once a
+ * tick as the AVR main loop does, so both apply a new period from the same tick. */
+static void stage_gains(void) {
+    exo_control_t *c = &exo_app.ctl;
+    const exo_tables_t *T = hal_tables();
+    const exo_gains_t *act = exo_gains_active(c);
+    exo_gains_t *sp = exo_gains_spare(c);
+    uint8_t want = exo_app.rot.period;
+    const uint8_t switched = (uint8_t)(act->k_loaded != (uint8_t)(want + 1u));
+    if (!switched) {
+        if (!exo_app.rot.automatic || EXO_N_ORDER < 2u) {
+            return; /* no switch ahead that the schedule knows of */
+        }
+        want = exo_rotation_next_period(&exo_app.rot, T);
+        if (want == exo_app.rot.period) {
+            return;
+        }
+    }
+    if (sp->period != want || sp->stage == 0 || (sp->stage == 2 && !sp->k_loaded)) {
+        /* a new target, or a retry of a copy that did not read back */
+        (void)exo_gains_begin(sp, T, want);
+    }
+    if (sp->stage == 1) {
+        (void)exo_gains_load_row(sp, T);
+    }
+    if (switched && sp->stage == 2) {
+        if (sp->k_loaded) {
+            c->k = sp;
+        } else {
+            /* the running gains stay; the fault takes the outputs safe */
+            enter_fault(EXO_FAULT_TABLE_CRC, want);
+        }
+    }
+}
+#endif
 
 void exo_app_background(void) {
     /* first: the frame reports the state at the end of the tick, and takes its seq before
@@ -206,11 +248,7 @@ void exo_app_background(void) {
         (void)finish_frame(tel_raw, EXO_TELEMETRY_LEN);
     }
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
-    /* the rotation switched at the end of the tick: load the next table in idle time, so
-     * that the next step does not spend ~6 000 cycles copying it */
-    if (exo_app.ctl.k_loaded != (uint8_t)(exo_app.rot.period + 1u)) {
-        load_gains();
-    }
+    stage_gains();
 #endif
     send_replies();
     send_fault_events();
@@ -471,34 +509,12 @@ void exo_app_tick(uint8_t ticks_elapsed) {
 #if defined(EXO_NUMBER_FORMAT_FLOAT)
     exo_app.gain_period = exo_app.rot.period;
 #else
-    /* the gains in SRAM: a period selected by a command in this tick is copied in the idle
-     * time after it and applies from the next tick, like a scheduled switch (the copy inside
-     * the step would add ~6 000 cycles and miss the next sampling sequence) */
-    exo_app.gain_period = exo_app.ctl.k_loaded ? (uint8_t)(exo_app.ctl.k_loaded - 1u)
-                                               : exo_app.rot.period;
-#endif
-#if EXO_SWITCH_SLEW > 0
-    /* A period switch while running: the new gains' force starts from the last one and
-     * moves by at most EXO_SWITCH_SLEW a tick (codegen _switch_slew), until it has caught
-     * up with u = -K x (a tick in which no ESA needed the limit) or EXO_SWITCH_MAX_TICKS
-     * passed.  Only transition ticks pay for it (the copy and the compares); static, so
-     * that the other ticks do not set up a stack frame for it. */
-    static int16_t u_prev[EXO_NU];
-    if (exo_app.gain_applied && exo_app.gain_applied != (uint8_t)(exo_app.gain_period + 1u)) {
-        exo_app.slew_left = EXO_SWITCH_MAX_TICKS;
-    }
-    if (exo_app.slew_left) {
-        for (uint8_t r = 0; r < EXO_NU; r++) {
-            u_prev[r] = exo_app.ctl.u[r]; /* the last tick's forces */
-        }
-    }
-#endif
-    exo_gain_product(&exo_app.ctl, T, exo_app.gain_period);
-#if EXO_SWITCH_SLEW > 0
-    if (exo_app.slew_left) {
-        exo_app.slew_left = exo_slew_limit(exo_app.ctl.u, u_prev)
-                                ? (uint8_t)(exo_app.slew_left - 1u) : 0u;
-    }
+    /* the active gain buffer's period: a switch (the schedule's, or a period selected by a
+     * command) applies from the tick after the idle time that made its buffer active
+     * (stage_gains); a copy inside the step would add ~22 000 cycles and miss the next
+     * sampling sequence */
+    const uint8_t k_loaded = exo_app.ctl.k->k_loaded; /* set by the boot's load_gains */
+    exo_app.gain_period = k_loaded ? (uint8_t)(k_loaded - 1u) : exo_app.rot.period;
 #endif
     const uint8_t n_bad = exo_app.ctl.n_bad; /* sensors of this tick outside the window */
     exo_app.sensors_ok = (uint8_t)(n_bad == 0);
@@ -506,6 +522,32 @@ void exo_app_tick(uint8_t ticks_elapsed) {
         enter_fault(EXO_FAULT_SENSOR_RANGE, exo_app.ctl.first_bad);
     }
     if (exo_app.running) {
+        /* u = -K x only while running: stopped, u is 0 whatever it computes, and the ~6 800
+         * cycles are better left to the idle time (a command arriving during the step adds
+         * its receive interrupts to it) */
+#if EXO_SWITCH_SLEW > 0
+        /* A period switch while running: the new gains' force starts from the last one and
+         * moves by at most EXO_SWITCH_SLEW a tick (codegen _switch_slew), until it has caught
+         * up with u = -K x (a tick in which no ESA needed the limit) or EXO_SWITCH_MAX_TICKS
+         * passed.  Only transition ticks pay for it (the copy and the compares); static, so
+         * that the other ticks do not set up a stack frame for it. */
+        static int16_t u_prev[EXO_NU];
+        if (exo_app.gain_applied && exo_app.gain_applied != (uint8_t)(exo_app.gain_period + 1u)) {
+            exo_app.slew_left = EXO_SWITCH_MAX_TICKS;
+        }
+        if (exo_app.slew_left) {
+            for (uint8_t r = 0; r < EXO_NU; r++) {
+                u_prev[r] = exo_app.ctl.u[r]; /* the last tick's forces */
+            }
+        }
+#endif
+        exo_gain_product(&exo_app.ctl, T, exo_app.gain_period);
+#if EXO_SWITCH_SLEW > 0
+        if (exo_app.slew_left) {
+            exo_app.slew_left = exo_slew_limit(exo_app.ctl.u, u_prev)
+                                    ? (uint8_t)(exo_app.slew_left - 1u) : 0u;
+        }
+#endif
         if (exo_app.safe) {
             /* only hal_outputs_off, in the ticks that set safe, takes the enable low */
             exo_app.safe = 0;

@@ -16,8 +16,13 @@ int16_t exo_count_to_y(uint16_t count, int16_t zero) {
 }
 
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
-uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
-    c->k_loaded = 0;
+uint8_t exo_gains_begin(exo_gains_t *g, const exo_tables_t *T, uint8_t period) {
+    g->k_loaded = 0;
+    g->period = period;
+    g->next_row = 0;
+    g->ok = 0;
+    g->stage = 2; /* finished, not loaded: until the checks below pass */
+    g->k_rows = 0;
     if (period >= EXO_NP) {
         return 0;
     }
@@ -28,59 +33,89 @@ uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t
             if (n >= EXO_MAX_ACTIVE) {
                 return 0; /* more rows than codegen counted: a corrupted mask */
             }
-            c->krow[n++] = r;
+            g->krow[n++] = r;
         }
     }
-    c->k_partial = (uint8_t)(n < EXO_NU);
+    g->k_partial = (uint8_t)(n < EXO_NU);
     if (n & 1u) {
-        c->krow[n++] = EXO_NU; /* zero gains: the kernel's second row of the last pair */
+        g->krow[n++] = EXO_NU; /* zero gains: the kernel's second row of the last pair */
     }
-    c->k_rows = n;
-    c->kram[0] = (int16_t)(n == 0 ? 0 : (n >= 4u ? 4 : 2)); /* the first group's size */
-    c->k_shift = (uint8_t)hal_flash_i16(&T->K_shift[period]);
-    uint8_t ok = 1;
-    /* round to nearest: half an LSB of the shift, added once here instead of once a row per
-     * tick (hal_gain_out floors) */
-    const uint32_t round = c->k_shift ? (uint32_t)1 << (c->k_shift - 1u) : 0u;
-    for (uint8_t b = 0; b < n; b++) {
-        const uint8_t r = c->krow[b];
+    g->k_rows = n;
+    g->kram[0] = (int16_t)(n == 0 ? 0 : (n >= 4u ? 4 : 2)); /* the first group's size */
+    g->k_shift = (uint8_t)hal_flash_i16(&T->K_shift[period]);
+    g->ok = 1;
+    g->stage = 1;
+    if (n == 0) {
+        (void)exo_gains_load_row(g, T); /* nothing to copy: finished */
+    }
+    return 1;
+}
+
+uint8_t exo_gains_load_row(exo_gains_t *g, const exo_tables_t *T) {
+    const uint8_t n = g->k_rows, b = g->next_row, period = g->period;
+    if (g->stage != 1) {
+        return 1;
+    }
+    if (b < n) {
+        /* round to nearest: half an LSB of the shift, added once here instead of once a row
+         * per tick (hal_gain_out floors) */
+        const uint32_t round = g->k_shift ? (uint32_t)1 << (g->k_shift - 1u) : 0u;
+        const uint8_t r = g->krow[b];
         /* groups of 4 rows, the last one of 2 if n is not a multiple of 4 */
-        const uint8_t g0 = (uint8_t)(b & ~3u), g = (uint8_t)(g0 + 4u <= n ? 4u : 2u);
-        int16_t *blk = &c->kram[EXO_KRAM_BLOCK(g0)];
-        int16_t *dst = &blk[2u * g + (uint8_t)(b - g0)];
+        const uint8_t g0 = (uint8_t)(b & ~3u), gs = (uint8_t)(g0 + 4u <= n ? 4u : 2u);
+        int16_t *blk = &g->kram[EXO_KRAM_BLOCK(g0)];
+        int16_t *dst = &blk[2u * gs + (uint8_t)(b - g0)];
         const uint8_t next = (uint8_t)(g0 + 4u >= n ? 0u : (g0 + 8u <= n ? 4u : 2u));
-        blk[2u * g + g * EXO_NX] = (int16_t)(uint16_t)(c->k_shift | (uint16_t)next << 8);
+        blk[2u * gs + gs * EXO_NX] = (int16_t)(uint16_t)(g->k_shift | (uint16_t)next << 8);
         int32_t sum = 0;
         for (uint8_t j = 0; j < EXO_NX; j++) {
             const int16_t k = r < EXO_NU ? hal_flash_i16(&T->K[period][r][j]) : 0;
-            dst[g * j] = EXO_KRAM_GAIN(k);
+            dst[gs * j] = EXO_KRAM_GAIN(k);
             sum += k;
         }
         /* a second read: a copy that differs from the CRC-checked flash table is a fault */
+        uint8_t ok = 1;
         for (uint8_t j = 0; j < EXO_NX && r < EXO_NU; j++) {
-            ok &= (uint8_t)(dst[g * j] == EXO_KRAM_GAIN(hal_flash_i16(&T->K[period][r][j])));
+            ok &= (uint8_t)(dst[gs * j] == EXO_KRAM_GAIN(hal_flash_i16(&T->K[period][r][j])));
         }
+        g->ok &= ok;
         const uint32_t bias = 0u - (uint32_t)sum * 32768u + round;
         blk[2u * (uint8_t)(b - g0)] = (int16_t)(uint16_t)bias;
         blk[2u * (uint8_t)(b - g0) + 1u] = (int16_t)(uint16_t)(bias >> 16);
+        g->next_row = (uint8_t)(b + 1u);
     }
-    if (ok) {
-        c->k_loaded = (uint8_t)(period + 1u);
+    if (g->next_row < n) {
+        return 0;
     }
-    return ok;
+    g->stage = 2;
+    if (g->ok) {
+        g->k_loaded = (uint8_t)(period + 1u);
+    }
+    return 1;
+}
+
+uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
+    exo_gains_t *g = exo_gains_active(c);
+    c->k = g; /* from here on set: the step reads it without the zeroed-struct test */
+    if (!exo_gains_begin(g, T, period)) {
+        return 0;
+    }
+    while (!exo_gains_load_row(g, T)) {
+    }
+    return (uint8_t)(g->k_loaded != 0);
 }
 #endif
 
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
 /* Some ESAs inactive: the rows' results scattered to theirs, the others 0.  Out of line, so
  * that the all-ESA path saves only the registers it needs. */
-static __attribute__((noinline)) void gain_product_partial(exo_control_t *c) {
+static __attribute__((noinline)) void gain_product_partial(exo_control_t *c, exo_gains_t *g) {
     memset(c->u, 0, sizeof c->u);
-    hal_gain_rows(c->kram, c->x); /* the bound: as in exo_gain_product */
-    for (uint8_t b = 0; b < c->k_rows; b++) {
-        const uint8_t r = c->krow[b];
+    hal_gain_rows(g->kram, c->x); /* the bound: as in exo_gain_product */
+    for (uint8_t b = 0; b < g->k_rows; b++) {
+        const uint8_t r = g->krow[b];
         if (r < EXO_NU) {
-            c->u[r] = c->kram[EXO_KRAM_RESULT(b, c->k_rows)];
+            c->u[r] = g->kram[EXO_KRAM_RESULT(b, g->k_rows)];
         }
     }
 }
@@ -108,12 +143,17 @@ void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
         c->u[r] = (int16_t)(f >= 0.0f ? f + 0.5f : f - 0.5f);
     }
 #else
-    if (c->k_loaded != (uint8_t)(period + 1u) && !exo_control_load_period(c, T, period)) {
-        memset(c->u, 0, sizeof c->u);
-        return; /* all zero; the app latches the table fault (exo_app_background) */
+    /* c->k is 0 only in a zeroed struct, which loads here on first use.  c->k is read again
+     * after every call instead of kept: a pointer kept across the kernel's call costs the
+     * function two more saved register pairs (~25 cycles a step). */
+    if (!c->k || c->k->k_loaded != (uint8_t)(period + 1u)) {
+        if (!exo_control_load_period(c, T, period)) {
+            memset(c->u, 0, sizeof c->u);
+            return; /* all zero; the app latches the table fault (exo_app_background) */
+        }
     }
-    if (c->k_partial) {
-        gain_product_partial(c);
+    if (c->k->k_partial) {
+        gain_product_partial(c, c->k);
         return;
     }
 #if EXO_MAX_ACTIVE == EXO_NU
@@ -121,39 +161,28 @@ void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
         /* exo_design.h states the bound on each row's sum; it holds because every state is
          * clamped to the limits it was computed from.  The bias makes the kernel's sum of
          * k * (x + 2^15) the exact sum of k * x, plus the rounding of the shift. */
-        hal_gain_rows(c->kram, c->x);
+        hal_gain_rows(c->k->kram, c->x);
+        const int16_t *g = c->k->kram;
         /* every ESA active: the rows are ESAs 0, 1, ... in order (a padding row, odd
-         * EXO_NU, is the last), at places known at compile time */
-#define EXO_U_FROM_ROW(r) c->u[r] = c->kram[EXO_KRAM_RESULT(r, EXO_KRAM_ROWS)]
-        EXO_U_FROM_ROW(0);
-#if EXO_NU > 1
-        EXO_U_FROM_ROW(1);
-#endif
-#if EXO_NU > 2
-        EXO_U_FROM_ROW(2);
-#endif
-#if EXO_NU > 3
-        EXO_U_FROM_ROW(3);
-#endif
+         * EXO_NU, is the last), a group's results consecutive in its block, at places known
+         * at compile time */
+#define EXO_U_GROUP_LEN(b) \
+    (EXO_NU - (b) < EXO_KRAM_GROUP(b, EXO_KRAM_ROWS) ? EXO_NU - (b) \
+                                                      : EXO_KRAM_GROUP(b, EXO_KRAM_ROWS))
+#define EXO_U_FROM_GROUP(b) \
+    hal_copy_words(&c->u[b], &g[EXO_KRAM_RESULT(b, EXO_KRAM_ROWS)], (uint8_t)EXO_U_GROUP_LEN(b))
+        EXO_U_FROM_GROUP(0);
 #if EXO_NU > 4
-        EXO_U_FROM_ROW(4);
-#endif
-#if EXO_NU > 5
-        EXO_U_FROM_ROW(5);
-#endif
-#if EXO_NU > 6
-        EXO_U_FROM_ROW(6);
-#endif
-#if EXO_NU > 7
-        EXO_U_FROM_ROW(7);
+        EXO_U_FROM_GROUP(4);
 #endif
 #if EXO_NU > 8
-        EXO_U_FROM_ROW(8);
+        EXO_U_FROM_GROUP(8);
 #endif
 #if EXO_NU > 9
 #error "more ESAs than the copy above knows"
 #endif
-#undef EXO_U_FROM_ROW
+#undef EXO_U_FROM_GROUP
+#undef EXO_U_GROUP_LEN
     }
 #endif
 #endif

@@ -33,7 +33,39 @@ typedef struct {
     (EXO_KRAM_BLOCK((b) & ~3u) + EXO_KRAM_GROUP(b, n) * (EXO_NX + 2u) + 1u + ((b) & 3u))
 #endif
 
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+/* One period's active gain rows, copied from flash (exo_gains_begin, exo_gains_load_row):
+ * SRAM loads cost 2 cycles a byte against LPM's 3, and the rows of a group of 4 (the last
+ * group 2) are interleaved (k[r0][0], k[r1][0], .., k[r0][1], ..) so that the kernel reads
+ * each x_j once per group; each group's block also holds the rows' starting values
+ * -2^15 sum_j k[row][j] + rounding (mod 2^32), q and the rows' results (EXO_KRAM_BLOCK). */
 typedef struct {
+    int16_t kram[EXO_KRAM_WORDS];
+    uint8_t krow[EXO_KRAM_ROWS];   /* the ESA of each buffer row; EXO_NU for a padding row */
+    uint8_t k_rows;                /* buffer rows in use (even) */
+    uint8_t k_partial;             /* the period leaves some ESAs inactive */
+    uint8_t k_shift;               /* K_shift of the period */
+    uint8_t k_loaded;              /* period + 1 once every row is in and read back; else 0 */
+    uint8_t period;                /* the period being (or last) copied */
+    uint8_t stage;                 /* 0: empty, 1: rows being copied, 2: copy finished */
+    uint8_t next_row;              /* the row exo_gains_load_row copies next */
+    uint8_t ok;                    /* every row copied so far read back as the flash table */
+} exo_gains_t;
+#endif
+
+typedef struct {
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+    /* Two gain buffers (gb, at the end): *k is the one the step applies (gb[0] while k is
+     * 0, as in a zeroed struct; a pointer, not an index: the step's address arithmetic on
+     * an index of 582-byte buffers cost ~60 cycles; first in the struct, so that the step
+     * loads it without an address computation); the other is filled a row at a time in
+     * idle time with the period that comes next (the app's stage_gains), so that a period
+     * switch only moves k.  Copied whole in the idle time after the switch, the table took
+     * ~22 000 cycles for 8 x 32 gains: the next tick started late, ran the estimator itself
+     * and held the estimate when the next sampling sequence was due, an overrun (safe
+     * state). */
+    exo_gains_t *k;
+#endif
     int16_t x[EXO_NX]; /* x_hat: EXO_NMASS positions, then EXO_NMASS velocities */
     int16_t u[EXO_NU]; /* force per ESA after saturation (0 for inactive ESAs) */
     uint8_t primed;    /* 0 until the first measurement seeded the positions */
@@ -45,18 +77,7 @@ typedef struct {
     uint16_t duty_gain;   /* the force -> duty map, from flash at init (exo_duty_inline) */
     uint32_t duty_offset;
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
-    /* The loaded period's active gain rows, copied from flash (exo_control_load_period):
-     * SRAM loads cost 2 cycles a byte against LPM's 3, and the rows of a group of 4 (the
-     * last group 2) are interleaved (k[r0][0], k[r1][0], .., k[r0][1], ..) so that the
-     * kernel reads each x_j once per group; each group's block also holds the rows'
-     * starting values -2^15 sum_j k[row][j] + rounding (mod 2^32), q and the rows' results
-     * (EXO_KRAM_BLOCK). */
-    int16_t kram[EXO_KRAM_WORDS];
-    uint8_t krow[EXO_KRAM_ROWS];   /* the ESA of each buffer row; EXO_NU for a padding row */
-    uint8_t k_rows;                /* buffer rows in use (even) */
-    uint8_t k_partial;             /* the loaded period leaves some ESAs inactive */
-    uint8_t k_shift;               /* K_shift of the loaded period */
-    uint8_t k_loaded;              /* loaded period + 1; 0: none (a zeroed struct) */
+    exo_gains_t gb[2]; /* the two buffers k points into */
 #endif
 } exo_control_t;
 
@@ -148,15 +169,32 @@ void exo_sensor_sample(exo_control_t *c, uint8_t i, uint16_t count);
 /* No samples this tick (an overrun skipped the sequence): predict every sensor. */
 void exo_sensor_predict_all(exo_control_t *c);
 
-/* Copy period's active gain rows from flash into the SRAM buffer and read them back
- * against flash; returns 0 (buffer marked unloaded) on a mismatch or a bad period.  About
- * 6 000 cycles for 8 x 32 gains: the back end calls it at boot and in idle time after a
- * period switch (exo_app_background), so the tick finds the table loaded. */
+#if !defined(EXO_NUMBER_FORMAT_FLOAT)
+/* The buffer the step applies. */
+static inline exo_gains_t *exo_gains_active(exo_control_t *c) { return c->k ? c->k : &c->gb[0]; }
+/* The other one, which the app fills ahead of a switch. */
+static inline exo_gains_t *exo_gains_spare(exo_control_t *c) {
+    return exo_gains_active(c) == &c->gb[0] ? &c->gb[1] : &c->gb[0];
+}
+/* Start copying period's gains into g: the rows, the shift, the group sizes; no gain yet
+ * (k_loaded = 0, stage 1).  Returns 0 (stage 2, not loaded) for a bad period or a mask with
+ * more rows than codegen counted. */
+uint8_t exo_gains_begin(exo_gains_t *g, const exo_tables_t *T, uint8_t period);
+/* Copy the next row into g and read it back against flash (~2 100 cycles for 32 states);
+ * after the last row, k_loaded = period + 1 if every row read back (stage 2).  Returns 1
+ * once the copy is finished. */
+uint8_t exo_gains_load_row(exo_gains_t *g, const exo_tables_t *T);
+
+/* The whole table of period into the active buffer at once (boot, a zeroed exo_control_t);
+ * returns 0 (buffer marked unloaded) on a read-back mismatch or a bad period.  ~22 000
+ * cycles for 8 x 32 gains: a running app switches through the second buffer instead. */
 uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t period);
+#endif
 
 /* u = -K^period x_hat on the active rows of `period`, saturated at +-EXO_FORCE_LIMIT; the
- * inactive rows get 0.  Fixed point: loads the period first if it is not the one in the
- * SRAM buffer (a zeroed exo_control_t loads on first use; the app passes the loaded one). */
+ * inactive rows get 0.  Fixed point: loads the period into the active buffer first if it
+ * is not the one there (a zeroed exo_control_t loads on first use; the app passes the
+ * loaded one). */
 void exo_gain_product(exo_control_t *c, const exo_tables_t *T, uint8_t period);
 
 /* Force (LSB) -> PWM duty 0..EXO_PWM_TOP and direction (1 = reverse, negative force), with

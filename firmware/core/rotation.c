@@ -9,13 +9,9 @@ void exo_rotation_reset(exo_rotation_t *r, const exo_tables_t *T) {
     r->dwell = hal_flash_u32(&T->dwell_ticks[0]);
 }
 
-void exo_rotation_advance(exo_rotation_t *r, const exo_tables_t *T) {
-    r->elapsed = 0;
-    r->index = (uint8_t)((r->index + 1u) % EXO_N_ORDER);
-    uint16_t p = hal_flash_u16(&T->order[r->index]);
-    /* a corrupted order entry must not index past the gain tables */
-    r->period = (uint8_t)(p < EXO_NP ? p : 0u);
-    r->dwell = hal_flash_u32(&T->dwell_ticks[r->index]);
+uint8_t exo_rotation_next_period(const exo_rotation_t *r, const exo_tables_t *T) {
+    uint16_t p = hal_flash_u16(&T->order[(uint8_t)((r->index + 1u) % EXO_N_ORDER)]);
+    return (uint8_t)(p < EXO_NP ? p : 0u); /* as exo_rotation_advance reads it */
 }
 
 uint8_t exo_rotation_select(exo_rotation_t *r, uint8_t p) {

@@ -43,6 +43,9 @@
 {% if k_shift_all is not none %}
 #define EXO_K_SHIFT_ALL {{ k_shift_all }} /* every period's K_shift (the AVR kernel unrolls it) */
 {% endif %}
+{% if k_shift_8_15 %}
+#define EXO_K_SHIFT_8_15 1 /* every period's K_shift is in 8..15 (the AVR kernel's byte shift) */
+{% endif %}
 {% endif %}
 
 #define EXO_CONTROL_RATE_HZ {{ rate }}u

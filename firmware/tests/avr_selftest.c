@@ -59,6 +59,8 @@ int main(void) {
         for (int i = 0; i + rows <= N_DOT && !bad; i++, n++) {
 #if defined(EXO_K_SHIFT_ALL)
             const uint8_t q = EXO_K_SHIFT_ALL;
+#elif defined(EXO_K_SHIFT_8_15)
+            const uint8_t q = (uint8_t)(8 + i % 8); /* the byte shift's range (codegen) */
 #else
             const uint8_t q = (uint8_t)(i % 21);
 #endif

@@ -323,10 +323,13 @@ static void test_boot_and_commands(void) {
     CHECK(fr.ack_result == EXO_RESULT_UNKNOWN_COMMAND, "unknown command answered");
 #if EXO_NP > 1 && !defined(EXO_NUMBER_FORMAT_FLOAT)
     {
-        /* a commanded switch: its tick keeps the gains in SRAM, the copy of the new table is
-         * made in the idle time after it, and they apply from the next tick */
+        /* a commanded switch: its tick keeps the gains in SRAM, the new table is copied
+         * into the second buffer a row per idle time after it, and it applies from the
+         * tick after the copy is complete (the spare buffer may already hold it: the
+         * schedule's next period is copied ahead of its switch) */
         uint8_t p_old = exo_app.rot.period, p_new = (uint8_t)((p_old + 1u) % EXO_NP);
-        CHECK(exo_app.ctl.k_loaded == p_old + 1u, "the running period's gains are in SRAM");
+        CHECK(exo_gains_active(&exo_app.ctl)->k_loaded == p_old + 1u,
+              "the running period's gains are in SRAM");
         send_cmd(EXO_FRAME_SELECT_PERIOD, &p_new, 1);
         sil_tick();
         drain(&fr);
@@ -335,7 +338,16 @@ static void test_boot_and_commands(void) {
         CHECK(exo_app.rot.period == p_new && exo_app.gain_period == p_old,
               "the select's own tick applies the loaded gains (%u, %u)", exo_app.rot.period,
               exo_app.gain_period);
-        CHECK(exo_app.ctl.k_loaded == p_new + 1u, "the new table is loaded after the tick");
+        unsigned waited = 0;
+        while (exo_gains_active(&exo_app.ctl)->k_loaded != p_new + 1u && waited <= EXO_KRAM_ROWS) {
+            CHECK(exo_app.gain_period == p_old, "the old gains apply until the copy is done");
+            sil_tick();
+            waited++;
+        }
+        CHECK(exo_gains_active(&exo_app.ctl)->k_loaded == p_new + 1u,
+              "the new table is active within a row per tick (%u ticks)", waited);
+        CHECK(exo_gains_spare(&exo_app.ctl)->k_loaded == p_old + 1u,
+              "the old table stays in the spare buffer");
         sil_tick();
         CHECK(exo_app.gain_period == p_new, "the new gains apply from the next tick");
         CHECK(fault_bits() == 0, "no fault from the switch: %04x", fault_bits());

@@ -240,6 +240,61 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     "st Z+, %B[kv]\n\t" \
     "st Z+, %B[xv]\n\t"
 #endif
+#if !defined(EXO_K_SHIFT_ALL) && defined(EXO_K_SHIFT_8_15)
+#if (EXO_FORCE_LIMIT & 0xFF) != 0
+#error "the byte shift needs a force limit with low byte 0"
+#endif
+/* The periods' shifts differ but all lie in 8..15 (codegen; a rotation design quantises
+ * each period's gains on its own): as the unrolled shift, the top three bytes are a >> 8
+ * and the clamp is the same, with the q - 8 remaining bits shifted one (if odd), then two
+ * a pass (9 cycles): ~40 cycles a row for q = 12 against ~66 for the general shift (8 rows:
+ * ~200 cycles of a rotation design's step). */
+#undef HAL_GAIN_OUT
+#define HAL_GAIN_OUT(acc) \
+    "mov %A[kv], %A[xv]\n\t" \
+    "subi %A[kv], 8\n\t" \
+    "sbrs %A[kv], 0\n\t"   /* an odd count: one bit first */ \
+    "rjmp 2f\n\t" \
+    "asr %D[" #acc "]\n\t" \
+    "ror %C[" #acc "]\n\t" \
+    "ror %B[" #acc "]\n\t" \
+    "2:\n\t" \
+    "lsr %A[kv]\n\t"       /* then two bits a pass */ \
+    "breq 4f\n\t" \
+    "3:\n\t" \
+    "asr %D[" #acc "]\n\t" \
+    "ror %C[" #acc "]\n\t" \
+    "ror %B[" #acc "]\n\t" \
+    "asr %D[" #acc "]\n\t" \
+    "ror %C[" #acc "]\n\t" \
+    "ror %B[" #acc "]\n\t" \
+    "dec %A[kv]\n\t" \
+    "brne 3b\n\t" \
+    "4:\n\t" \
+    "ldi %B[xv], hi8(" HAL_LIM_STR ")\n\t" \
+    "add %C[" #acc "], %B[xv]\n\t" \
+    "adc %D[" #acc "], %[z]\n\t" \
+    "brne 5f\n\t" \
+    "ldi %B[kv], lo8(2 * " HAL_LIM_STR " + 1)\n\t" \
+    "cp %B[" #acc "], %B[kv]\n\t" \
+    "ldi %B[kv], hi8(2 * " HAL_LIM_STR " + 1)\n\t" \
+    "cpc %C[" #acc "], %B[kv]\n\t" \
+    "brsh 6f\n\t" \
+    "clr %B[kv]\n\t" \
+    "sub %B[kv], %B[" #acc "]\n\t" \
+    "sbc %B[xv], %C[" #acc "]\n\t" \
+    "rjmp 7f\n\t" \
+    "5:\n\t" \
+    "brge 6f\n\t" \
+    "ldi %B[kv], lo8(" HAL_LIM_STR ")\n\t" \
+    "rjmp 7f\n\t" \
+    "6:\n\t" \
+    "ldi %B[kv], lo8(-" HAL_LIM_STR ")\n\t" \
+    "ldi %B[xv], hi8(-" HAL_LIM_STR ")\n\t" \
+    "7:\n\t" \
+    "st Z+, %B[kv]\n\t" \
+    "st Z+, %B[xv]\n\t"
+#endif
 #define HAL_DOT2_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1)
 #define HAL_DOT4_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1) HAL_DOT_MAC(a2) HAL_DOT_MAC(a3)
 /* the force limit, pasted into the assembly text */
@@ -356,6 +411,28 @@ static __attribute__((noinline, unused)) void hal_gain_rows(int16_t *blk, const 
 #undef HAL_GAIN_LOAD_ACC
 #undef HAL_DOT_MAC
 #undef HAL_DOT_LOAD_X
+
+/* n words from src to dst, n a constant (the gain results into u, 4 at a time): LD X+ /
+ * ST Z+, 4 cycles a byte, where avr-gcc's word copies through X took 14 cycles a word.
+ * Written out, not .rept: gcc sizes an asm by its lines when it picks branch forms. */
+#define HAL_COPY_BYTE "ld __tmp_reg__, X+\n\tst Z+, __tmp_reg__\n\t"
+#define HAL_COPY_WORD HAL_COPY_BYTE HAL_COPY_BYTE
+static inline __attribute__((always_inline)) void hal_copy_words(int16_t *dst,
+                                                                 const int16_t *src,
+                                                                 uint8_t n) {
+    if (n == 4u) {
+        __asm__ __volatile__(HAL_COPY_WORD HAL_COPY_WORD HAL_COPY_WORD HAL_COPY_WORD
+                             : "+x"(src), "+z"(dst)
+                             :
+                             : "memory");
+        return;
+    }
+    for (uint8_t i = 0; i < n; i++) {
+        __asm__ __volatile__(HAL_COPY_WORD : "+x"(src), "+z"(dst) : : "memory");
+    }
+}
+#undef HAL_COPY_WORD
+#undef HAL_COPY_BYTE
 
 /* a * b + c modulo 2^32, all unsigned: the force -> duty map, 8 channels a tick.  avr-gcc
  * calls __umulhisi3 and adds after it (~35 cycles); inline, the four products go straight

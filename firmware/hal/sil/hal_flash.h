@@ -3,6 +3,7 @@
 #define HAL_FLASH_H_
 
 #include <stdint.h>
+#include <string.h>
 
 static inline uint8_t hal_flash_u8(const uint8_t *p) { return *p; }
 static inline int16_t hal_flash_i16(const int16_t *p) { return *p; }
@@ -59,6 +60,11 @@ static inline void hal_gain_rows(int16_t *blk, const int16_t *x) {
         b = &b[3u * g + g * EXO_NX + 1u];
         g = (uint8_t)(tail >> 8);
     }
+}
+
+/* n words from src to dst (the gain results into u); assembly on the AVR. */
+static inline void hal_copy_words(int16_t *dst, const int16_t *src, uint8_t n) {
+    memcpy(dst, src, 2u * (size_t)n);
 }
 
 /* a * b + c modulo 2^32, all unsigned (the force -> duty map); assembly on the AVR. */
