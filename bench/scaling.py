@@ -1,13 +1,16 @@
-"""Scaling benchmark: one certified method-A solve at N = 4, 8, 16, 32 ESAs, two ways.
+"""Scaling benchmark: one certified method-A solve at N = 4, 8, 16, 32 ESAs, three ways.
 
-For each size the generic cvxpy formulation (:func:`designer.lmi.solve_mu`) and the structured
-solver (:func:`designer.structured.solve_mu_structured`) solve the same SDP (full actuation,
-alpha fixed) in the same run.  Each solve runs in a fresh process, so its wall time, CPU time
-and peak resident memory are its own; mu and the certificate come from the same certify().
-A growth exponent t ~ N^p is fitted to each method's measured CPU times (wall time is printed
-too, but on a shared machine it measures the neighbours as well).  A solve whose CPU time,
-predicted from the previous size with that exponent (4.6 before two points exist), would
-exceed ``--cap`` seconds is skipped, and the output says so.
+For each size the same SDP (full actuation, alpha fixed) is solved in the same run by
+``generic``, the paper's LMIs written in cvxpy and solved by CVXOPT (the formulation
+designer-notes.md timed at 93 s for 64 states), ``direct``, the project's default
+(:func:`designer.lmi.solve_mu`: conic data built once, Newton steps from the LMIs' Kronecker
+factors) and ``structured`` (:func:`designer.structured.solve_mu_structured`, which also uses
+identical fibres and mirror symmetry).  Each solve runs in a fresh process, so its wall time,
+CPU time and peak resident memory are its own; mu and the certificate come from the same
+certify().  A growth exponent t ~ N^p is fitted to each method's measured CPU times (wall
+time is printed too, but on a shared machine it measures the neighbours as well).  A solve
+whose CPU time, predicted from the previous size with that exponent (4.6 before two points
+exist), would exceed ``--cap`` seconds is skipped, and the output says so.
 
 Two output models are measured, because they decide whether the reductions apply:
 
@@ -44,6 +47,10 @@ from designer.model import Model, build_model
 
 ALPHA = 0.1
 DEFAULT_EXPONENT = 4.6  # designer-notes.md, generic dense interior point
+# generic: the paper's LMIs written in cvxpy, solved by CVXOPT (the formulation the notes timed);
+# direct: the project's default (conic data built once, Kronecker-factor KKT solver)
+SOLVERS = {"generic": "CVXPY-CVXOPT", "direct": "auto"}
+METHODS = ("generic", "direct", "structured")
 # A solve is stopped after this many times the cap in wall time: the cap is on CPU time, and
 # on a shared machine wall time runs several times ahead of it.
 TIMEOUT_FACTOR = 6
@@ -69,10 +76,12 @@ def _child(conn: Any, n_esa: int, family: str, method: str) -> None:
     from designer.lmi import solve_mu
     from designer.structured import solve_mu_structured
 
-    solve = solve_mu if method == "generic" else solve_mu_structured
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0, c0 = time.perf_counter(), time.process_time()
-    syn = solve(model, g, g, ALPHA, rho=rho, u_max=u_max)
+    if method == "structured":
+        syn = solve_mu_structured(model, g, g, ALPHA, rho=rho, u_max=u_max)
+    else:
+        syn = solve_mu(model, g, g, ALPHA, rho=rho, u_max=u_max, solver=SOLVERS[method])
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     conn.send({"wall": wall, "cpu": cpu, "rss_mb": peak / 1024, "base_mb": base / 1024,
@@ -113,6 +122,7 @@ def bench(sizes: list[int], families: list[str], cap: float, methods: list[str])
         print(f"{'N':>3} {'n_x':>4} {'method':<10} {'wall s':>8} {'cpu s':>8} {'peak MB':>8} "
               f"{'mu':>10} {'cert':>5}  path")
         mus: dict[tuple[int, str], float] = {}
+        cpu: dict[tuple[int, str], float] = {}
         for method in methods:
             done_n: list[int] = []
             done_t: list[float] = []
@@ -137,6 +147,7 @@ def bench(sizes: list[int], families: list[str], cap: float, methods: list[str])
                 done_n.append(n)
                 done_t.append(r["cpu"])
                 mus[(n, method)] = r["mu"]
+                cpu[(n, method)] = r["cpu"]
                 bad += not r["certified"]
                 print(f"{n:>3} {4 * n:>4} {method:<10} {r['wall']:>8.2f} {r['cpu']:>8.2f} "
                       f"{r['rss_mb']:>8.0f} {r['mu']:>10.6f} {r['certified']!s:>5}  "
@@ -144,10 +155,12 @@ def bench(sizes: list[int], families: list[str], cap: float, methods: list[str])
             print(f"    {method}: fitted growth of CPU time ~ N^{fit_exponent(done_n, done_t):.2f}"
                   f" over N = {done_n}")
         for n in sizes:
-            if (n, "generic") in mus and (n, "structured") in mus:
-                a, b = mus[(n, "generic")], mus[(n, "structured")]
-                print(f"    N = {n}: |mu_structured - mu_generic| / mu_generic = "
-                      f"{abs(b - a) / a:.1e}")
+            for other in ("direct", "structured"):
+                if (n, "generic") in mus and (n, other) in mus:
+                    a, b = mus[(n, "generic")], mus[(n, other)]
+                    print(f"    N = {n}: |mu_{other} - mu_generic| / mu_generic = "
+                          f"{abs(b - a) / a:.1e}, CPU time ratio generic / {other} = "
+                          f"{cpu[(n, 'generic')] / cpu[(n, other)]:.1f}")
     return bad
 
 
@@ -185,8 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                     choices=["paper", "stacked"])
     ap.add_argument("--cap", type=float, default=120.0,
                     help="skip a solve predicted to take longer (s); default 120")
-    ap.add_argument("--methods", nargs="+", default=["generic", "structured"],
-                    choices=["generic", "structured"])
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--profile", type=int, metavar="N", help="profile the generic solve")
     args = ap.parse_args(argv)
     if args.profile:

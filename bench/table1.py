@@ -9,7 +9,8 @@ the branch and bound; and the exact Pareto front at alpha = 0.1.  Every mu print
 certified from (P, K) by designer.certificate.  Each difference from the paper's table is
 explained in the output.
 
-Usage: ``python bench/table1.py [--pareto-time-limit S] [--baseline-sets N] [--skip-baseline]``.
+Usage: ``python bench/table1.py [--pareto-time-limit S] [--baseline-sets N] [--skip-baseline]
+[--workers N]``.
 The baseline is slow (a generic interior point on the unscaled problem); its enumeration for C
 runs on ``--baseline-sets`` of the candidate selections and is extrapolated, and the output says
 so.  The front gets ``--pareto-time-limit`` seconds (default 180); rows not proven by then are
@@ -231,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-bigm", action="store_true")
     ap.add_argument("--bigm-rows", action="store_true",
                     help="also the Big-M bound on the best mu with k = 1, 2 ESAs (slow)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes solving method C's and the front's SDPs at once")
     args = ap.parse_args(argv)
 
     from designer.alpha import method_a
@@ -246,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{model.n_x} states, disturbance model {model.disturbance_model!r}\n")
     ours: dict[str, Any] = {}
     for name, fn, c in (("A", method_a, cfg), ("B", method_b, cfg),
-                        ("C", method_c, _with(cfg, alpha=0.1))):
+                        ("C", method_c, _with(cfg, alpha=0.1, workers=args.workers))):
         t0 = time.perf_counter()
         try:
             res = fn(model, c)
@@ -330,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     # ---- exact Pareto front
     print(f"\nExact Pareto front at alpha = 0.1 (time limit {args.pareto_time_limit:.0f} s)")
     front = pareto_front(model, 0.1, rho=rho, u_max=u_max, p_min_eig=cfg.design.p_min_eig,
-                         time_limit=args.pareto_time_limit)
+                         time_limit=args.pareto_time_limit, workers=args.workers)
     print(format_pareto(front))
     print(f"  target <= 60 s with every row proven: "
           f"{'met' if front.proven and front.wall_s <= 60 else 'NOT met'}")

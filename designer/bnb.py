@@ -56,13 +56,24 @@ interior node spends an SDP on its own bound only when that could prune it: ther
 threshold, the node has at least two leaves, and no memoised value already shows
 g(U, W_min) below the threshold (a value of (I', W') with I' <= U, W' >= W_min is an upper
 bound on it).  Under ``external`` mu is monotone, so rows are swept from N down and each
-starts from the next row's optimum as its bound; "fewest ESAs" bisects on k there.
+starts from the next row's optimum as its bound; "fewest ESAs" bisects on k there.  A node
+with few completions (``LEAFWISE_MAX``) is also bounded completion by completion from the
+memo (items 3-4 for each S alone, :meth:`SelectionSearch.leafwise_lower`): it is pruned when
+every completion already is, and spends its own SDP only when two or more remain open.
+
+Parallel: a row visits nodes in the serial order until ``batch`` of them wait for SDPs not in
+the memo, solves those at once (:class:`designer.parallel.ProblemPool`: local processes or a
+Dask cluster), then resumes them in order.  No node is pruned on a bound that is not valid, and
+the optimal leaf's bound never reaches a threshold above its value, so the optimum, its
+selection (ties by the group's order) and, for proven rows, the bounds are the serial ones; the
+nodes and SDPs spent differ (a batch may solve a leaf the other's result would have pruned).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import heapq
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -76,14 +87,18 @@ from designer.bnb_oracle import (
     REL_TOL,
     Evaluation,
     Evaluator,
+    SdpTask,
     mask_of,
     mask_to_gamma,
+    run_sdp_task,
     sdp_evaluator,
 )
 from designer.config import Config
 from designer.exceptions import ExoUserError, InfeasibleDesign
 from designer.lmi import MethodResult
 from designer.model import Model, is_stabilisable
+from designer.parallel import ProblemPool
+from designer.structured_backends import sdp_deadline
 from designer.symmetry import SymmetryGroup, element_orbits, network_symmetry_group
 
 __all__ = [
@@ -99,6 +114,9 @@ __all__ = [
 ]
 
 DEFAULT_ALPHA = 0.1  # the paper's Scenario C
+# Nodes with at most this many completions get the per-completion bound (leafwise_lower):
+# its cost grows with the completions times the memo, negligible next to an SDP up to here.
+LEAFWISE_MAX = 128
 
 Progress = Callable[[str], None]
 
@@ -145,6 +163,23 @@ class _Deadline(Exception):
     pass
 
 
+# solve_many([(inputs, disturbed, bound), ...]) -> the evaluations, in order
+BatchEvaluator = Callable[[list[tuple[int, int, bool]]], list[Evaluation]]
+
+
+@dataclass
+class _Wait:
+    """A node of a row waiting for the SDP (I, W): a leaf's value or its own node bound."""
+
+    lb: float
+    L: int
+    U: int
+    bounded: bool
+    I: int
+    W: int
+    node_bound: bool
+
+
 class SelectionSearch:
     """Branch and bound over selections, generic over an exact evaluator g(I, W).
 
@@ -171,6 +206,11 @@ class SelectionSearch:
         Told about every SDP.
     clock : callable () -> float
         Time source of the deadline (``time.perf_counter``; tests pass a counter).
+    batch : int
+        SDPs a row collects before solving them at once (the workers available).
+    solve_many : callable, optional
+        Solves a list of (inputs, disturbed, bound) at once (e.g. on worker processes), with
+        ``evaluate``'s results; without it a batch is solved one by one.
     """
 
     def __init__(
@@ -187,7 +227,11 @@ class SelectionSearch:
         interior_min_leaves: int = 2,
         progress: Progress | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        batch: int = 1,
+        solve_many: BatchEvaluator | None = None,
     ) -> None:
+        if batch < 1:
+            raise ValueError(f"batch must be at least 1, got {batch}")
         if disturbance not in ("actuator", "external"):
             raise ValueError(f"disturbance must be 'actuator' or 'external', got {disturbance!r}")
         self.n = n
@@ -198,6 +242,8 @@ class SelectionSearch:
         base = group if group is not None else SymmetryGroup(n, (tuple(range(n)),))
         self.group = base.restricted([self.allowed, self.required])
         self._evaluate = evaluate
+        self.batch = batch
+        self._solve_many = solve_many
         self._stab = stabilisable
         self._stab_memo: dict[int, bool] = {}
         self.memo: dict[tuple[int, int], Evaluation] = {}
@@ -219,6 +265,7 @@ class SelectionSearch:
         self._tab_mu: list[float] = []
         self._tab_z: list[NDArray[np.float64]] = []
         self._arr: tuple[Any, ...] | None = None
+        self._barr: tuple[Any, ...] | None = None
 
     # ------------------------------------------------------------------ evaluations
     def W_of(self, S: int) -> int:
@@ -244,7 +291,41 @@ class SelectionSearch:
             return ev
         if self.deadline is not None and self.clock() >= self.deadline:
             raise _Deadline
-        ev = self._evaluate(key[0], key[1], bound)
+        with sdp_deadline(self._wall_deadline()):
+            ev = self._evaluate(key[0], key[1], bound)
+        self._record(key, ev)
+        return ev
+
+    def _wall_deadline(self) -> float | None:
+        """The deadline on the wall clock the SDPs check (only for the real clock)."""
+        if self.deadline is None or self.clock is not time.perf_counter:
+            return None
+        return time.time() + (self.deadline - time.perf_counter())
+
+    def evaluate_many(self, requests: list[tuple[int, int, bool]]) -> list[Evaluation]:
+        """g(I, W) for every (I, W, bound) requested; the memo's misses (one per orbit) are
+        solved at once through ``solve_many``.  Counted in ``sdps`` like :meth:`evaluate`."""
+        keys = [self.group.canonical_pair(I, W) for I, W, _ in requests]
+        todo: dict[tuple[int, int], bool] = {}
+        for key, (_, _, bound) in zip(keys, requests, strict=True):
+            if key in self.memo:
+                self.memo_hits += 1
+            else:
+                todo[key] = todo.get(key, False) or bound
+        if todo:
+            if self.deadline is not None and self.clock() >= self.deadline:
+                raise _Deadline
+            asked = [(I, W, b) for (I, W), b in todo.items()]
+            with sdp_deadline(self._wall_deadline()):
+                if self._solve_many is not None and len(asked) > 1:
+                    evs = self._solve_many(asked)
+                else:
+                    evs = [self._evaluate(I, W, b) for I, W, b in asked]
+            for key, ev in zip(todo, evs, strict=True):
+                self._record(key, ev)
+        return [self.memo[key] for key in keys]
+
+    def _record(self, key: tuple[int, int], ev: Evaluation) -> None:
         self.sdps += 1
         self.solver_calls += ev.solver_calls
         self.memo[key] = ev
@@ -254,7 +335,6 @@ class SelectionSearch:
                 f"SDP {self.sdps}: inputs {_esas(ev.inputs)}, disturbed {_esas(ev.disturbed)}:"
                 f" mu = {ev.mu:.6g}"
             )
-        return ev
 
     def _add_images(self, ev: Evaluation) -> None:
         seen: set[tuple[int, int]] = set()
@@ -272,6 +352,7 @@ class SelectionSearch:
             self._tab_mu.append(ev.mu if ev.certified else math.inf)
             self._tab_z.append(z)
         self._arr = None
+        self._barr = None
 
     def _arrays(self) -> tuple[Any, ...]:
         if self._arr is None:
@@ -324,6 +405,49 @@ class SelectionSearch:
                 best, arg = float(vals[j2]), int(np.flatnonzero(has_z)[j2])
         return best, arg
 
+    def leafwise_lower(self, L: int, U: int, k: int, thr: float) -> tuple[float, int]:
+        """Lower bound (no SDP) by bounding each completion L <= S <= U, |S| = k, on its own.
+
+        Each S gets the best memoised bound that holds for it alone: entries with I' >= S
+        (not only I' >= U) and W' <= W(S) (primal) or the dual transfer with c = z(W(S))
+        exactly.  Returns the smallest over the stabilisable completions (inf if none) and
+        how many stay below ``thr``: the leaves the node's own SDP could still save.  Costs
+        one pass over the completions, so only for nodes with few of them (``LEAFWISE_MAX``).
+        """
+        free = _esas(U & ~L)
+        m = k - L.bit_count()
+        comps = []
+        for c in itertools.combinations(free, m):
+            S = L | sum(1 << (e - 1) for e in c)
+            if self.stabilisable(S):
+                comps.append(S)
+        if not comps:
+            return math.inf, 0
+        if not self._tab_I:
+            return 0.0, len(comps)
+        Ib, Wb, lo, Z = self._bool_arrays()
+        Sb = np.array([mask_to_gamma(S, self.n) for S in comps], dtype=np.int64)
+        WS = Sb if self.disturbance == "actuator" else np.ones_like(Sb)
+        sup = (Sb @ (1 - Ib).T) == 0  # S <= I'
+        within = ((1 - WS) @ Wb.T) == 0  # W' <= W(S)
+        has_z = ~np.isnan(Z[:, 0])
+        c = WS @ np.nan_to_num(Z).T
+        dual = np.where(has_z[None, :], lo[None, :] * np.sqrt(np.clip(c, 0.0, None)
+                                                              * (1.0 - REL_TOL)), 0.0)
+        vals = np.where(sup, np.maximum(np.where(within, lo[None, :], 0.0), dual), 0.0)
+        per_leaf = vals.max(axis=1)
+        return float(per_leaf.min()), int(np.count_nonzero(per_leaf < thr))
+
+    def _bool_arrays(self) -> tuple[Any, ...]:
+        if self._barr is None:
+            _, _, lo, Z = self._arrays()
+            self._barr = (
+                np.array([mask_to_gamma(i, self.n) for i in self._tab_I], dtype=np.int64),
+                np.array([mask_to_gamma(w, self.n) for w in self._tab_W], dtype=np.int64),
+                lo, Z,
+            )
+        return self._barr
+
     # ------------------------------------------------------------------ one row
     def _better(self, ev: Evaluation, inc: Evaluation | None) -> bool:
         if not ev.certified or not math.isfinite(ev.mu):
@@ -354,6 +478,11 @@ class SelectionSearch:
         ``lower`` >= cutoff is proven).  ``root_lower`` is a bound the caller has proven for
         the whole row (e.g. the next row's optimum under ``external``).  On the deadline,
         ``proven`` is false and ``lower`` is the smallest bound of the nodes left open.
+
+        With ``batch`` > 1 the nodes are visited in the serial order until ``batch`` of them
+        wait for an SDP not in the memo; those SDPs are solved at once, then the nodes resume
+        in the order they were visited.  Every pruning test stays valid (bounds only ever
+        rise), so the optimum is the serial one; only the nodes and SDPs spent differ.
         """
         n0, s0 = self.nodes, self.sdps
         L0, U0 = self.required, self.allowed
@@ -382,56 +511,91 @@ class SelectionSearch:
             heapq.heapify(heap)
             return item
 
+        def threshold() -> float:
+            return min(cutoff, inc.mu if inc is not None else math.inf)
+
+        def visit(lb: float, L: int, U: int, bounded: bool) -> _Wait | None:
+            """Prune, branch, or name the SDP the node waits for."""
+            thr = threshold()
+            if not self.stabilisable(U):
+                return None
+            cheap, arg = self.node_lower(L, U, k)
+            lb = max(lb, cheap)
+            if lb >= thr:
+                return None
+            nL, nU = L.bit_count(), U.bit_count()
+            if nL == k or nU == k:
+                S = L if nL == k else U
+                if not self.stabilisable(S):
+                    return None
+                return _Wait(lb, L, U, bounded, S, self.W_of(S), False)
+            wmin = L if self.disturbance == "actuator" else self.full
+            leaves = math.comb(nU - nL, k - nL)
+            if leaves <= LEAFWISE_MAX:
+                each, leaves = self.leafwise_lower(L, U, k, thr)
+                lb = max(lb, each)
+                if lb >= thr:
+                    return None
+            # the node's own SDP only when it can prune: not before a threshold exists,
+            # nor when the memo already shows g(U, W_min) < threshold (e.g. a leaf S <= U
+            # with W(S) >= W_min)
+            if (not bounded and wmin and leaves >= self.interior_min_leaves
+                    and math.isfinite(thr) and self.value_upper(U, wmin) >= thr):
+                return _Wait(lb, L, U, bounded, U, wmin, True)
+            self._branch(L, U, k, arg, lb, push, diving=inc is None)
+            return None
+
+        def resume(w: _Wait, ev: Evaluation) -> None:
+            nonlocal inc
+            if w.node_bound:
+                cheap, _ = self.node_lower(w.L, w.U, k)
+                push(max(w.lb, cheap), w.L, w.U, True)
+                return
+            if ev.mu < cutoff and self._better(ev, inc):
+                inc = ev
+                self.log.append(f"row {k}: incumbent {_esas(w.I)} mu = {ev.mu:.6g}")
+            seen_leaves.append(ev)
+
         push(root_lower, L0, U0, False)
         proven = True
         seen_leaves: list[Evaluation] = []
-        while heap:
-            thr = min(cutoff, inc.mu if inc is not None else math.inf)
-            if heap[0][0] >= thr:
-                break
-            lb, _, _, L, U, bounded = pop()
-            if lb >= thr:
+        waiting: list[_Wait] = []
+        while True:
+            if heap and heap[0][0] < threshold() and len(waiting) < self.batch:
+                lb, _, _, L, U, bounded = pop()
+                if lb >= threshold():
+                    continue
+                self.nodes += 1
+                w = visit(lb, L, U, bounded)
+                if w is None:
+                    continue
+                if self.known(w.I, w.W) is None:
+                    waiting.append(w)
+                else:
+                    resume(w, self.evaluate(w.I, w.W, w.node_bound))
                 continue
-            self.nodes += 1
+            if not waiting:
+                break
             try:
-                if not self.stabilisable(U):
-                    continue
-                cheap, arg = self.node_lower(L, U, k)
-                lb = max(lb, cheap)
-                if lb >= thr:
-                    continue
-                nL, nU = L.bit_count(), U.bit_count()
-                if nL == k or nU == k:
-                    S = L if nL == k else U
-                    if not self.stabilisable(S):
-                        continue
-                    ev = self.evaluate(S, self.W_of(S))
-                    if ev.mu < cutoff and self._better(ev, inc):
-                        inc = ev
-                        self.log.append(f"row {k}: incumbent {_esas(S)} mu = {ev.mu:.6g}")
-                    seen_leaves.append(ev)
-                    continue
-                wmin = L if self.disturbance == "actuator" else self.full
-                leaves = math.comb(nU - nL, k - nL)
-                # the node's own SDP only when it can prune: not before a threshold exists,
-                # nor when the memo already shows g(U, W_min) < threshold (e.g. a leaf S <= U
-                # with W(S) >= W_min)
-                if (not bounded and wmin and leaves >= self.interior_min_leaves
-                        and math.isfinite(thr) and self.value_upper(U, wmin) >= thr):
-                    self.evaluate(U, wmin, True)
-                    cheap, _ = self.node_lower(L, U, k)
-                    push(max(lb, cheap), L, U, True)
-                    continue
-                self._branch(L, U, k, arg, lb, push, diving=inc is None)
+                evs = self.evaluate_many([(w.I, w.W, w.node_bound) for w in waiting])
             except _Deadline:
-                push(lb, L, U, bounded)
+                for w in waiting:
+                    push(w.lb, w.L, w.U, w.bounded)
                 proven = False
                 break
-        # a leaf is settled when it is the incumbent or its lower bound reaches the final
-        # threshold (to the tolerance); an SDP that was not solved to optimality is not
-        thr = min(cutoff, inc.mu if inc is not None else math.inf)
-        uncertain = [ev.inputs for ev in seen_leaves
-                     if ev is not inc and ev.lower < thr * (1.0 - 2.0 * REL_TOL)]
+            for w, ev in zip(waiting, evs, strict=True):
+                resume(w, ev)
+            waiting = []
+        # a leaf is settled when it is the incumbent or a lower bound on it (its own, or one
+        # the memo gives now) reaches the final threshold (to the tolerance); an SDP that was
+        # not solved to optimality is not.  The memo's bound matters for leaves a batch
+        # solved beside the one that lowered the threshold.
+        thr = threshold()
+        uncertain = [
+            ev.inputs for ev in seen_leaves
+            if ev is not inc and ev.lower < thr * (1.0 - 2.0 * REL_TOL)
+            and self.node_lower(ev.inputs, ev.inputs, k)[0] < thr * (1.0 - 2.0 * REL_TOL)
+        ]
         if uncertain:
             self.log.append(
                 f"row {k}: no valid lower bound (no usable dual, no converged solve) for "
@@ -571,8 +735,11 @@ def _build_search(
     model: Model, alpha: float, *, rho: float, u_max: float, p_min_eig: float,
     damaged: tuple[int, ...] | list[int], solver: str, deadline: float | None,
     progress: Progress | None, group: SymmetryGroup | None = None,
-    evaluator: Evaluator | None = None,
+    evaluator: Evaluator | None = None, pool: ProblemPool | None = None,
 ) -> SelectionSearch:
+    """The search of method C for a model: its SDP oracle, stabilisability test, symmetry
+    group and the ESAs left by ``damaged``.  With a ``pool`` of more than one worker (and no
+    ``evaluator`` given) every row solves ``pool.size`` SDPs at once on it."""
     n = model.n_u
     allowed = (1 << n) - 1
     for e in damaged:
@@ -588,12 +755,25 @@ def _build_search(
             "remove repaired ESAs from periods.damaged"
         )
     # the dual bounds need CVXOPT's duals; another configured solver runs through solve_mu
+    duals = solver.lower() in ("auto", "cvxopt")
     ev = evaluator or sdp_evaluator(model, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
-                                    solver=solver, duals=solver.lower() in ("auto", "cvxopt"))
+                                    solver=solver, duals=duals)
+    solve_many: BatchEvaluator | None = None
+    batch = 1
+    if pool is not None and evaluator is None and pool.size > 1:
+        batch = pool.size
+
+        def solve_many(requests: list[tuple[int, int, bool]]) -> list[Evaluation]:
+            # the searcher's deadline, carried into the workers on the shared wall clock
+            at = None if deadline is None else time.time() + (deadline - time.perf_counter())
+            tasks = [SdpTask(model, float(alpha), rho, u_max, p_min_eig, solver, duals, I, W, b,
+                             at) for I, W, b in requests]
+            return pool.map(run_sdp_task, tasks)
+
     return SelectionSearch(
         n, ev, lambda I: is_stabilisable(model.A, model.Bu[:, mask_to_gamma(I, n)]),
         model.disturbance_model, group=group or network_symmetry_group(model), allowed=allowed,
-        deadline=deadline, progress=progress,
+        deadline=deadline, progress=progress, batch=batch, solve_many=solve_many,
     )
 
 
@@ -605,7 +785,9 @@ def method_c(
     With ``cfg.design.target_mu2`` set: the fewest ESAs with mu^2 <= target_mu2, tie-broken
     by the smallest mu (the paper's Scenario C: alpha = 0.1, mu^2 <= 0.4).  With it None:
     minimise mu + actuator_weight |S| (the paper's objective with T = 1).  alpha is
-    ``cfg.design.alpha`` or 0.1; ``cfg.periods.damaged`` are forced off.
+    ``cfg.design.alpha`` or 0.1; ``cfg.periods.damaged`` are forced off.  The SDPs run
+    ``cfg.design.workers`` at a time on local processes (default 1: serially) or on the Dask
+    cluster ``cfg.design.scheduler``; the result is the serial one.
 
     Raises
     ------
@@ -616,13 +798,22 @@ def method_c(
     """
     t0 = time.perf_counter()
     d = cfg.design
+    with ProblemPool(d.scheduler, d.workers or 1) as pool:
+        return _method_c(model, cfg, progress, time_limit, pool, t0)
+
+
+def _method_c(
+    model: Model, cfg: Config, progress: Progress | None, time_limit: float | None,
+    pool: ProblemPool, t0: float,
+) -> MethodResult:
+    d = cfg.design
     alpha = d.alpha if d.alpha is not None else DEFAULT_ALPHA
     rho, u_max = cfg.performance.rho, cfg.performance.u_max_N
     deadline = None if time_limit is None else t0 + float(time_limit)
     search = _build_search(
         model, alpha, rho=rho, u_max=u_max, p_min_eig=d.p_min_eig,
         damaged=tuple(cfg.periods.damaged), solver=d.solver, deadline=deadline,
-        progress=progress,
+        progress=progress, pool=pool,
     )
     if d.target_mu2 is not None:
         target = math.sqrt(d.target_mu2)
@@ -668,6 +859,14 @@ def method_c(
         upper=upper, gap=gap, nodes=search.nodes, sdps=search.sdps,
         wall_s=time.perf_counter() - t0, proven=proven, log=list(search.log),
     )
+    if progress is not None:
+        progress(
+            f"method C ({problem}): ESAs {_esas(best.inputs)}, certified mu = {best.mu:.6g}; "
+            f"bounds [{lower:.6g}, {upper:.6g}], gap {gap:.3g}, "
+            + ("proven" if proven else f"NOT proven (time limit {time_limit} s)")
+            + f"; {search.nodes} nodes, {search.sdps} SDPs ({search.batch} at a time), "
+            f"{result.wall_s:.1f} s"
+        )
     records = [ev.synthesis.record for ev in search.memo.values() if ev.synthesis is not None]
     details: dict[str, object] = {
         "problem": problem, "alpha": alpha, "nodes": result.nodes, "sdps": result.sdps,
@@ -675,6 +874,7 @@ def method_c(
         "lower": result.lower, "upper": result.upper, "gap": result.gap, "proven": proven,
         "wall_s": result.wall_s, "gamma": result.gamma.astype(int).tolist(),
         "symmetry_order": search.group.order, "symmetry_rejected": list(search.group.rejected),
+        "batch": search.batch,
         "rows": [(r.k, r.best.mu if r.best else None, r.lower, r.proven) for r in rows],
         "log": result.log,
         # the search's own record, without the synthesis (MethodResult carries it)

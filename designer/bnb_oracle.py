@@ -31,6 +31,7 @@ from designer.lmi import SolveRecord, Synthesis, _scaled_problem, _unscale, solv
 from designer.model import Model, is_stabilisable
 from designer.solvers import LmiProblem, SolverResult
 from designer.solvers.cvxopt_conic import solve_with_duals
+from designer.structured_backends import past_deadline, sdp_deadline
 
 __all__ = [
     "CHARGE_TOL",
@@ -38,8 +39,10 @@ __all__ = [
     "REL_TOL",
     "Evaluation",
     "Evaluator",
+    "SdpTask",
     "mask_of",
     "mask_to_gamma",
+    "run_sdp_task",
     "sdp_evaluator",
 ]
 
@@ -155,6 +158,8 @@ def _solve_chain(
     mu_lower = 0.0
     calls = 0
     for attempt in attempts:
+        if calls and past_deadline():
+            break  # the fallbacks are slower still: keep what the first attempt gave
         res, Z, nu_dual, dinf = attempt(prob)
         calls += 1
         # Weak duality needs a feasible dual point; CVXOPT's is feasible only to its residual,
@@ -227,7 +232,9 @@ def _decay_dual_solve(
         calls += c2
         mu_lower = max(mu_lower, lower_in)
     if syn is None:
-        syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig)
+        # past the time limit, no fallback solver: the search reports what it has
+        syn = solve_mu(model, g, w, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig,
+                       solver="CVXOPT" if past_deadline() else "auto")
         calls += 1
     return syn, z, mu_lower, calls
 
@@ -273,3 +280,29 @@ def sdp_evaluator(
         return Evaluation(I, W, float(mu), float(lower), bool(syn.certified), z, syn, calls)
 
     return evaluate
+
+
+@dataclass(frozen=True)
+class SdpTask:
+    """One SDP of the search for a worker process: :func:`sdp_evaluator`'s arguments and the
+    (inputs, disturbed, bound) it is called with."""
+
+    model: Model
+    alpha: float
+    rho: float
+    u_max: float
+    p_min_eig: float
+    solver: str
+    duals: bool
+    inputs: int
+    disturbed: int
+    bound: bool
+    deadline: float | None = None  # time.time() at which the solve stops (see sdp_deadline)
+
+
+def run_sdp_task(task: SdpTask) -> Evaluation:
+    """Solve one :class:`SdpTask` (a picklable worker for :mod:`designer.parallel`)."""
+    ev = sdp_evaluator(task.model, task.alpha, rho=task.rho, u_max=task.u_max,
+                       p_min_eig=task.p_min_eig, solver=task.solver, duals=task.duals)
+    with sdp_deadline(task.deadline):
+        return ev(task.inputs, task.disturbed, task.bound)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -179,12 +180,14 @@ def _cmd_pareto(args: argparse.Namespace) -> int:
     res = pareto_front(
         model, alpha, rho=cfg.performance.rho, u_max=cfg.performance.u_max_N,
         p_min_eig=cfg.design.p_min_eig, damaged=tuple(cfg.periods.damaged), progress=_progress,
-        time_limit=time_limit,
+        time_limit=time_limit, solver=cfg.design.solver, workers=cfg.design.workers,
+        scheduler=cfg.design.scheduler,
     )
     rows = [
         {"k": r.k, "mu": r.mu, "mu2": r.mu**2, "esas": r.esas,
          "gamma": None if r.gamma is None else [int(v) for v in r.gamma],
-         "lower": r.lower, "upper": r.upper, "proven": r.proven, "sdps": r.sdps}
+         "lower": r.lower, "upper": r.upper, "proven": r.proven, "sdps": r.sdps,
+         "nodes": r.nodes, "gap": r.upper - r.lower if math.isfinite(r.upper) else None}
         for r in res.rows
     ]
     doc = jsonable({
@@ -248,9 +251,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--time-limit", type=float, metavar="S",
                    help="seconds for the branch-and-bound searches (method C, a rotation)")
     p.add_argument("--workers", type=int, metavar="N",
-                   help="local processes for the alpha search's SDPs (default: one per core)")
+                   help="local processes for the SDPs of the alpha search (default: one per "
+                   "core) and of method C's branch and bound (default 1)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="run the alpha search's SDPs on this Dask cluster")
+                   help="run the alpha search's and the branch and bound's SDPs on this Dask "
+                   "cluster")
     p.set_defaults(func=_cmd_design)
 
     q = subparsers.add_parser(
@@ -262,7 +267,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     q.add_argument("--out", metavar="DIR", help="output folder (default: out/<name>-pareto)")
     q.add_argument("--json", action="store_true", help="print the front as JSON on stdout")
     q.add_argument("--damaged", metavar="LIST", help="ESAs unavailable, e.g. 3,6 (1-based)")
-    q.add_argument("--time-limit", type=float, metavar="S", help="seconds for the search")
+    q.add_argument("--time-limit", type=float, metavar="S",
+                   help="seconds for the search; then every row reports its best certified "
+                   "selection and a lower bound")
+    q.add_argument("--workers", type=int, metavar="N",
+                   help="local processes solving the search's SDPs at once (default 1)")
+    q.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="solve the search's SDPs on this Dask cluster")
     q.set_defaults(func=_cmd_pareto)
 
     c = subparsers.add_parser("config", help="show a built-in or a given config")

@@ -147,16 +147,71 @@ def _rotation(
     # each period's selection is fixed, and its SDP at fixed alpha is exact: its mu is both
     # bounds; what the search proved about the schedule as a whole is in ``rotation``
     periods = [PeriodDesign(s, float(s.mu), float(s.mu), 0.0) for s in rot.syntheses]
-    details = {
+    details: dict[str, Any] = {
         "rotation": {
             "cost": rot.cost, "lower": rot.lower, "gap": rot.gap, "proven": rot.proven,
             "sdps": rot.sdps, "wall_s": rot.wall_s, "temperatures_C": rot.temperatures_C,
             "heat_W": rot.heat_W, "log": rot.log,
+            "schedule": [_active(s) for s in rot.syntheses],
+            "dwell_s": [float(v) for v in rot.dwell_s],
         },
         "switching": rot.switching.as_dict(),
     }
+    if cfg.periods.damaged:
+        details["damage"] = _rotation_damage(model, cfg, rot, progress, time_limit)
     return (periods, list(rot.order), [float(v) for v in rot.dwell_s],
             [s.record for s in rot.syntheses], [], details)
+
+
+def _active(syn: Any) -> list[int]:
+    return [i + 1 for i, g in enumerate(_gamma(syn)) if g]
+
+
+def _rotation_damage(
+    model: Model, cfg: Config, rot: Any, progress: Progress | None, time_limit: float | None
+) -> dict[str, Any]:
+    """What the damaged ESAs cost a rotation: the same rotation with every ESA available.
+
+    The intact search starts from every SDP the damaged one solved (an SDP's value does not
+    depend on which ESAs may be used), so it solves only those that involve damaged ESAs.
+    """
+    from designer.rotation import design_rotation
+
+    raw = cfg.model_dump()
+    raw["periods"]["damaged"] = []
+    intact_cfg = Config.model_validate(raw)
+    damaged = list(cfg.periods.damaged)
+    out: dict[str, Any] = {
+        "damaged": damaged, "cost": rot.cost, "mu": [float(s.mu) for s in rot.syntheses],
+        "schedule": [_active(s) for s in rot.syntheses],
+    }
+    if progress is not None:
+        progress(f"ESAs {damaged} damaged: designing the intact rotation to compare with")
+    try:
+        intact = design_rotation(model, intact_cfg, time_limit=time_limit,
+                                 known=rot.evaluations)
+    except InfeasibleDesign as exc:
+        return {**out, "cost_undamaged": None, "loss_percent": None,
+                "undamaged_error": str(exc)}
+    out.update({
+        "cost_undamaged": intact.cost,
+        "mu_undamaged": [float(s.mu) for s in intact.syntheses],
+        "schedule_undamaged": [_active(s) for s in intact.syntheses],
+        "loss_percent": 100.0 * (rot.cost - intact.cost) / intact.cost,
+        "proven": bool(rot.proven and intact.proven),
+        "sdps_undamaged": intact.sdps,
+        "wall_s_undamaged": intact.wall_s,
+    })
+    if progress is not None:
+        progress(f"ESAs {damaged} damaged: rotation cost {intact.cost:.6g} with every ESA "
+                 f"available -> {rot.cost:.6g} ({out['loss_percent']:+.2f} %); mu per period "
+                 f"{_fmt_list(out['mu_undamaged'])} -> {_fmt_list(out['mu'])}; schedule "
+                 f"{out['schedule_undamaged']} -> {out['schedule']}")
+    return out
+
+
+def _fmt_list(values: list[float]) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
 
 def run_design(
@@ -372,4 +427,17 @@ def summary(run: DesignRun, out_dir: Path | None) -> dict[str, Any]:
         "mu_sampled": smp["mu_sampled"],
         "solver_wall_s": sum(r.get("wall_s") or 0.0 for r in run.doc["solver"]),
         "wall_s": run.wall_s,
+        **_rotation_summary(run.doc["method_details"]),
     }
+
+
+def _rotation_summary(details: Mapping[str, Any]) -> dict[str, Any]:
+    """A rotation's proven bounds on the schedule's cost, and what damage cost it."""
+    out: dict[str, Any] = {}
+    rot = details.get("rotation")
+    if rot is not None:
+        out["rotation"] = {k: rot[k] for k in ("cost", "lower", "gap", "proven", "sdps",
+                                               "schedule", "dwell_s")}
+    if "damage" in details:
+        out["damage"] = details["damage"]
+    return out

@@ -8,6 +8,10 @@ items, so a distributed run returns exactly what the serial one would.
 Why processes and one BLAS thread per worker: each SDP is dominated by dense linear algebra;
 several multi-threaded BLAS calls on the same cores only fight, whereas independent problems
 on separate cores scale.
+
+Why a pool that stays open (:class:`ProblemPool`): a branch and bound maps many small batches
+(one SDP per worker each); spawning processes, importing the solver stack or connecting to the
+scheduler per batch would cost about as much as the SDPs themselves.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
+from types import TracebackType
 from typing import Any, TypeVar
 
 import numpy as np
@@ -25,12 +30,21 @@ from designer.exceptions import ExoUserError
 from designer.lmi import Synthesis
 from designer.model import Model
 
-__all__ = ["SynthesisTask", "check_scheduler", "map_problems", "run_synthesis", "sweep_alpha"]
+__all__ = [
+    "ProblemPool",
+    "SynthesisTask",
+    "check_scheduler",
+    "map_problems",
+    "run_synthesis",
+    "sweep_alpha",
+]
 
 T = TypeVar("T")
 R = TypeVar("R")
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+# How long to try reaching a scheduler before calling its address a mistake.
+CONNECT_TIMEOUT = "20s"
 
 
 def check_scheduler(address: str) -> None:
@@ -42,27 +56,106 @@ def check_scheduler(address: str) -> None:
         )
 
 
-def _map_dask(fn: Callable[[T], R], items: list[T], address: str) -> list[R]:
-    from dask.distributed import Client
-
-    with Client(address, timeout="30s") as client:
-        futures = client.map(fn, items, pure=False)
-        return list(client.gather(futures))
-
-
-def _map_local(fn: Callable[[T], R], items: list[T], workers: int) -> list[R]:
+def _spawn_pool(workers: int) -> ProcessPoolExecutor:
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     try:
         for k in _THREAD_VARS:
             os.environ[k] = "1"  # inherited by the spawned workers
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            return list(pool.map(fn, items))
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+        # spawn the workers now, while the variables are set (the executor starts them lazily)
+        list(pool.map(abs, range(workers)))
+        return pool
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+class ProblemPool:
+    """Workers that stay open across many :meth:`map` calls (a context manager).
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        A Dask scheduler address (``tcp://HOST:PORT``): run on that cluster.  None: run on
+        this machine.
+    workers : int, optional
+        Local worker processes (default: the number of cores); 1 runs serially in this
+        process.  Ignored with a scheduler, whose cluster decides.
+
+    ``size`` is how many problems run at once: ``workers`` locally, the cluster's worker
+    threads with a scheduler.  Workers start on the first map of more than one item.
+
+    Raises
+    ------
+    ExoUserError
+        A malformed scheduler address or a worker count below 1.
+    """
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
+        if scheduler is not None:
+            check_scheduler(scheduler)
+        n = (os.cpu_count() or 1) if workers is None else workers
+        if scheduler is None and n < 1:
+            raise ExoUserError(f"workers must be at least 1, got {workers}")
+        self.scheduler = scheduler
+        self.workers = n
+        self._pool: ProcessPoolExecutor | None = None
+        self._client: Any = None
+
+    @property
+    def size(self) -> int:
+        """Problems run at once."""
+        if self.scheduler is None:
+            return self.workers
+        return max(1, sum(self._dask().nthreads().values()))
+
+    def _dask(self) -> Any:
+        if self._client is None:
+            from dask.distributed import Client
+
+            try:
+                self._client = Client(self.scheduler, timeout=CONNECT_TIMEOUT)
+            except OSError as exc:
+                raise ExoUserError(
+                    f"--scheduler {self.scheduler}: no Dask scheduler answers there ({exc}); "
+                    "start one (`dask scheduler`, then `dask worker ADDRESS` on each machine) "
+                    "or give its address"
+                ) from None
+        return self._client
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
+        """``[fn(item) for item in items]``, in parallel, in the items' order.
+
+        ``fn`` must be a picklable (module-level) function and every item picklable.
+        """
+        work = list(items)
+        if self.scheduler is not None:
+            client = self._dask()
+            return list(client.gather(client.map(fn, work, pure=False)))
+        if self.workers == 1 or len(work) <= 1:
+            return [fn(item) for item in work]
+        if self._pool is None:
+            self._pool = _spawn_pool(self.workers)
+        return list(self._pool.map(fn, work))
+
+    def close(self) -> None:
+        """Stop the local workers and disconnect from the cluster."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    def __enter__(self) -> ProblemPool:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
 
 
 def map_problems(
@@ -84,8 +177,8 @@ def map_problems(
         A Dask scheduler address (``tcp://HOST:PORT``): run on that cluster.  None: run on
         this machine.
     workers : int, optional
-        Local worker processes (default: the number of cores); 1 runs serially in this
-        process.  Ignored with a scheduler, whose cluster decides.
+        Local worker processes (default: the number of cores, at most one per item); 1 runs
+        serially in this process.  Ignored with a scheduler, whose cluster decides.
 
     Returns
     -------
@@ -98,15 +191,11 @@ def map_problems(
         A malformed scheduler address or a worker count below 1.
     """
     work = list(items)
-    if scheduler is not None:
-        check_scheduler(scheduler)
-        return _map_dask(fn, work, scheduler)
-    n = (os.cpu_count() or 1) if workers is None else workers
-    if n < 1:
+    if workers is not None and workers < 1:
         raise ExoUserError(f"workers must be at least 1, got {workers}")
-    if n == 1 or len(work) <= 1:
-        return [fn(item) for item in work]
-    return _map_local(fn, work, min(n, len(work)))
+    n = (os.cpu_count() or 1) if workers is None else workers
+    with ProblemPool(scheduler, max(1, min(n, len(work)))) as pool:
+        return pool.map(fn, work)
 
 
 @dataclass(frozen=True)

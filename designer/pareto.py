@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from designer.bnb import Progress, RowOutcome, _build_search, mask_to_gamma
 from designer.model import Model
+from designer.parallel import ProblemPool
 
 __all__ = [
     "ParetoResult",
@@ -83,6 +84,8 @@ def pareto_front(
     progress: Progress | None = None,
     time_limit: float | None = None,
     solver: str = "auto",
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> ParetoResult:
     """The exact Pareto front of mu against the number of ESAs at decay rate ``alpha``.
 
@@ -100,6 +103,10 @@ def pareto_front(
         Seconds; the search stops starting SDPs after it, the rows are then partly proven.
     solver : str
         SDP solver for the certified values.
+    workers, scheduler
+        Where the SDPs run (:class:`designer.parallel.ProblemPool`): ``workers`` local
+        processes (default 1: serially) or the Dask cluster at ``scheduler``; each row then
+        solves that many SDPs at once.  The front is the serial one.
 
     Returns
     -------
@@ -108,11 +115,12 @@ def pareto_front(
     """
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
-    search = _build_search(
-        model, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig, damaged=tuple(damaged),
-        solver=solver, deadline=deadline, progress=progress,
-    )
-    done = {r.k: r for r in search.front()}
+    with ProblemPool(scheduler, workers or 1) as pool:
+        search = _build_search(
+            model, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig, damaged=tuple(damaged),
+            solver=solver, deadline=deadline, progress=progress, pool=pool,
+        )
+        done = {r.k: r for r in search.front()}
     rows: list[ParetoRow] = []
     for k in range(1, model.n_u + 1):
         r = done.get(k)
@@ -158,9 +166,11 @@ def format_pareto(result: ParetoResult) -> str:
         sel = "{" + ",".join(str(e) for e in r.esas) + "}" if r.gamma is not None else "-"
         lines.append(f"{r.k:>3} {r.mu:>9.5f} {r.mu ** 2:>9.5f} {r.lower:>9.5f} "
                      f"{'yes' if r.proven else 'no':>6} {r.sdps:>5}  {sel}")
+    gaps = [r.upper - r.lower for r in result.rows if math.isfinite(r.upper)]
     lines.append(f"total: {result.sdps} SDPs, {result.nodes} nodes, {result.wall_s:.1f} s, "
                  f"symmetry group of order {result.symmetry_order}, "
-                 + ("every row proven" if result.proven else "NOT every row proven"))
+                 + ("every row proven" if result.proven else
+                    f"NOT every row proven (largest gap {max(gaps, default=math.inf):.4g})"))
     return "\n".join(lines)
 
 

@@ -209,6 +209,27 @@ def _paper_section(doc: Mapping[str, Any]) -> str:
     )
 
 
+def _rotation_lines(details: Mapping[str, Any]) -> list[str]:
+    """A rotation's bounds on the schedule's cost and, with damaged ESAs, what they cost."""
+    rot = details.get("rotation")
+    if rot is None:
+        return []
+    out = ["", f"Schedule cost sum_j (mu^j + w |Gamma^j|) = {_fmt(rot['cost'])}, lower bound "
+           f"{_fmt(rot['lower'])}, gap {_fmt(rot['gap'])} "
+           f"({'proven optimal' if rot['proven'] else 'not proven: time limit'}; "
+           f"{rot['sdps']} SDPs)."]
+    dmg = details.get("damage")
+    if dmg is not None and dmg.get("cost_undamaged") is not None:
+        out += ["", f"ESAs {dmg['damaged']} damaged: cost {_fmt(dmg['cost_undamaged'])} with "
+                f"every ESA available -> {_fmt(dmg['cost'])} ({dmg['loss_percent']:+.2f} %); "
+                f"mu per period {[_fmt(v) for v in dmg['mu_undamaged']]} -> "
+                f"{[_fmt(v) for v in dmg['mu']]}."]
+    elif dmg is not None:
+        out += ["", f"ESAs {dmg['damaged']} damaged; the intact rotation could not be "
+                f"designed for comparison: {dmg.get('undamaged_error')}"]
+    return out
+
+
 def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
     """report.md for a design document, referencing the figure files by name."""
     cfg = doc["config"]
@@ -241,6 +262,7 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
         "",
         f"Schedule: periods {sched['order']} in a cycle, dwell {sched['dwell_s']} s.",
     ]
+    out += _rotation_lines(doc.get("method_details", {}))
     if len(doc["periods"]) > 1:
         out += ["", "Every period's own loop (the tables below give period 0 in full):", ""]
         out.append(_table(

@@ -14,6 +14,9 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,7 +27,8 @@ from threadpoolctl import threadpool_limits
 
 from designer.structured_conic import ConicData
 
-__all__ = ["MULTITHREAD_FROM", "BackendResult", "blas_threads", "solve_cvxopt"]
+__all__ = ["MULTITHREAD_FROM", "BackendResult", "blas_threads", "past_deadline", "sdp_deadline",
+           "solve_cvxopt"]
 
 Array = NDArray[np.float64]
 
@@ -42,6 +46,40 @@ class BackendResult:
     z: Array | None = None  # the stacked dual of the cones, full column-major vec
     dual_bound: float = math.inf  # -(dual objective): bounds nu above when the dual is feasible
     dual_infeasibility: float = math.inf
+
+
+# Wall-clock time (time.time(), comparable across worker processes) at which SDPs stop.
+_DEADLINE: ContextVar[float | None] = ContextVar("exo_sdp_deadline", default=None)
+
+
+@contextmanager
+def sdp_deadline(at: float | None) -> Iterator[None]:
+    """SDPs solved inside stop at wall-clock time ``at`` (``time.time()``; None: never).
+
+    Why inside the solve: a searcher's time limit that is only checked between SDPs is
+    overrun by a whole SDP, minutes at 64 states.  The interior point is stopped at its next
+    Newton step and returns its last iterate, which the caller certifies or discards.
+    """
+    token = _DEADLINE.set(at)
+    try:
+        yield
+    finally:
+        _DEADLINE.reset(token)
+
+
+def past_deadline() -> bool:
+    at = _DEADLINE.get()
+    return at is not None and time.time() >= at
+
+
+def _with_deadline(factor: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """A kktsolver that raises ArithmeticError once past the deadline: CVXOPT then returns
+    its current iterate (status "unknown"), or fails on the first step."""
+    def checked(W: Any) -> Any:
+        if past_deadline():
+            raise ArithmeticError("the time limit ran out")
+        return factor(W)
+    return checked
 
 
 # Schur complements at least this large get every core for their Cholesky factorisation.
@@ -84,7 +122,7 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
         (:mod:`designer.structured_kkt`); "chol": CVXOPT's own dense KKT solver.
     """
     import cvxopt
-    from cvxopt import solvers
+    from cvxopt import misc, solvers
 
     from designer.structured_kkt import kron_schur_kktsolver
 
@@ -96,10 +134,15 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
     dims = {"l": 0, "q": [], "s": [lmi.k for lmi in data.lmis]}
     opts = {"show_progress": False, "abstol": tol, "reltol": reltol, "feastol": feastol,
             "maxiters": 60}
-    kktsolver: Any = "chol"
     if kkt == "kron":
         kktsolver = kron_schur_kktsolver(data.lmis, data.variables, data.m)
+    else:
+        kktsolver = misc.kkt_chol(Gc, dims, cvxopt.spmatrix([], [], [], (0, data.m)))
+    kktsolver = _with_deadline(kktsolver)
     t0 = time.perf_counter()
+    if past_deadline():
+        return BackendResult(None, "error: the time limit ran out", -1, feastol, 0.0,
+                             "CVXOPT-kron")
     try:
         with threadpool_limits(limits=blas_threads(data.m), user_api="blas"):
             sol = solvers.conelp(cvxopt.matrix(data.c), Gc, cvxopt.matrix(h), dims,

@@ -160,30 +160,36 @@ def simulate_schedule(
         E = sla.expm(M * dt)
         Cp = model.C - model.D @ p.K
         disc.append((E[:n, :n], E[:n, n:], Cp))
+    total = sum(steps_per) * cycles
+    ts = np.arange(total) * dt
+    idx = np.tile(np.repeat(np.arange(len(periods)), steps_per), cycles)
+    cos = amplitude * np.cos(omega * ts)
+    pn = np.zeros(total)
+    dn = np.zeros(total)
     x = np.zeros(n)
-    t = 0.0
-    ts, pn, dn, idx = [], [], [], []
     max_jump = 0.0
     prev_K = None
+    start = 0
     for _ in range(cycles):
         for k, p in enumerate(periods):
             Ad, Bd, Cp = disc[k]
             if prev_K is not None:
                 max_jump = max(max_jump, float(np.abs((p.K - prev_K) @ x).max()))
             prev_K = p.K
-            nd = int(p.disturbed.sum())
-            for _s in range(steps_per[k]):
-                d = amplitude * np.cos(omega * t) * np.ones(nd)
-                ts.append(t)
-                pn.append(float(np.linalg.norm(Cp @ x)))
-                dn.append(float(np.linalg.norm(d)))
-                idx.append(k)
-                x = Ad @ x + Bd @ d
-                t += dt
+            m, nd = steps_per[k], int(p.disturbed.sum())
+            # every disturbance channel carries the same cos, so Bd d = (Bd 1) a cos(omega t)
+            b = Bd @ np.ones(nd)
+            X = np.empty((m, n))
+            for i in range(m):
+                X[i] = x
+                x = Ad @ x + b * cos[start + i]
+            pn[start:start + m] = np.linalg.norm(X @ Cp.T, axis=1)
+            dn[start:start + m] = np.abs(cos[start:start + m]) * np.sqrt(nd)
+            start += m
     return {
-        "t": np.asarray(ts),
-        "p_norm": np.asarray(pn),
-        "d_norm": np.asarray(dn),
-        "period": np.asarray(idx),
+        "t": ts,
+        "p_norm": pn,
+        "d_norm": dn,
+        "period": idx,
         "max_force_jump_N": np.asarray(max_jump),
     }

@@ -101,3 +101,25 @@ def test_kron_kkt_solves_the_same_system_as_cvxopt_chol(seed):
         off += k * k
     np.testing.assert_allclose(G.T @ np.concatenate(uz), bx, rtol=0,
                                atol=1e-6 * np.abs(bx).max())
+
+
+def test_a_deadline_stops_a_running_sdp():
+    import time
+
+    from designer.structured_backends import sdp_deadline, solve_cvxopt
+
+    text = default_config_text()
+    m = build_model(parse_config(text))
+    t = m.state_scaling()
+    sub = Subsystem(m.A * t[None, :] / t[:, None], m.Bu / t[:, None], m.Bd_all / t[:, None],
+                    m.C * t[None, :], m.D)
+    data = build_conic([sub], 0.1, u2_over_rho2=2.0, p_min_eig=1e-7, with_input=False,
+                       with_pmin=False, fold_pmin=True)
+    full = solve_cvxopt(data)
+    assert full.status == "optimal"
+    with sdp_deadline(time.time() - 1.0):
+        late = solve_cvxopt(data)
+    assert late.x is None and "time limit" in late.status
+    with sdp_deadline(time.time() + full.wall_s / 3):
+        cut = solve_cvxopt(data)
+    assert cut.iterations < full.iterations
