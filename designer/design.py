@@ -306,8 +306,15 @@ def _firmware_gains(run: DesignRun) -> tuple[list[Any] | None, str]:
     """
     if run.cfg.firmware.number_format != "fixed":
         return None, "float gains (the designer's K)"
-    from firmware.design_io import parse_design
+    from firmware.design_io import MAX_ESAS, MAX_STATES, parse_design
     from firmware.quantise import quantise
+
+    if run.model.n_x > MAX_STATES or run.model.n_u > MAX_ESAS:
+        # a network larger than one board holds is still designed and recorded; it only
+        # cannot be flashed, and `exo codegen` says so
+        return None, (f"the designer's gains: {run.model.n_x} states and {run.model.n_u} ESAs "
+                      f"exceed one ATmega2560 build ({MAX_STATES} states, {MAX_ESAS} ESAs), "
+                      "so no firmware tables exist for this design")
 
     doc = _document(run, verified=False)
     fd = parse_design(doc, "design.json (being written)", check_hash=False)

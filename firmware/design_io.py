@@ -20,6 +20,9 @@ from numpy.typing import NDArray
 from designer.exceptions import ExoUserError
 
 __all__ = [
+    "MAX_ESAS",
+    "MAX_MASSES",
+    "MAX_STATES",
     "SCHEMA_VERSION",
     "DesignError",
     "FirmwareDesign",
@@ -29,6 +32,10 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = 1
+# What one ATmega2560 build holds (DESIGN.md budgets: 8 KB SRAM, 16 ADC channels)
+MAX_STATES = 32
+MAX_ESAS = 9
+MAX_MASSES = 16
 _REDO = "re-run `exo design` to write a complete design.json"
 _BROKEN = "the design is broken; re-run `exo design`"
 _FIX = "fix the config and re-run `exo design`"
@@ -175,9 +182,9 @@ def parse_design(doc: Any, source: str = "design.json", check_hash: bool = True)
                      "fix the design (see the verification section of design.json); the "
                      "firmware is generated only from verified designs")
     model = r.obj(doc, "model", "")
-    n_x = r.integer(model, "n_x", "model", 2, 32)
-    n_u = r.integer(model, "n_u", "model", 1, 9)
-    n_mass = r.integer(model, "n_mass", "model", 1, 16)
+    n_x = r.integer(model, "n_x", "model", 2, MAX_STATES)
+    n_u = r.integer(model, "n_u", "model", 1, MAX_ESAS)
+    n_mass = r.integer(model, "n_mass", "model", 1, MAX_MASSES)
     if n_x != 2 * n_mass:
         raise r.fail("model.n_x", f"is {n_x} but n_mass is {n_mass}",
                      "the firmware needs x = [positions; velocities] with n_x = 2 n_mass")

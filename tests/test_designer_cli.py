@@ -113,6 +113,25 @@ def test_design_method_a_on_the_default(tmp_path: Path) -> None:
     assert doc["verification"]["sampled"]["gains"].startswith("the firmware's int16 gains")
 
 
+def test_a_network_larger_than_one_board_is_designed_and_recorded(tmp_path: Path) -> None:
+    # 9 ESAs in series: 36 states, more than one ATmega2560 build holds (32)
+    cfg = tmp_path / "nine.toml"
+    cfg.write_text(default_config_text().replace("esas_per_fibre = 8", "esas_per_fibre = 9"))
+    out = tmp_path / "nine"
+    proc = _exo(["design", str(cfg), "--method", "A", "--alpha", "0.1", "--out", str(out)],
+                tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "design.json").read_text())
+    assert doc["model"]["n_x"] == 36 and doc["verification"]["passed"] is True
+    assert "exceed one ATmega2560 build" in doc["verification"]["sampled"]["gains"]
+    assert (out / "report.md").exists() and (out / "design.mat").exists()
+    # the firmware side refuses it with the limit named
+    codegen = _exo(["codegen", str(out / "design.json"), "--out", str(tmp_path / "gen")],
+                   tmp_path)
+    assert codegen.returncode == 2 and "n_x" in codegen.stderr
+    assert "Traceback" not in codegen.stderr
+
+
 def test_design_default_method_c(tmp_path: Path) -> None:
     """Plain ``exo design`` (method C, the paper's Scenario C) into the default out dir."""
     proc = _exo(["design", "--json"], tmp_path, timeout=900)
