@@ -201,21 +201,9 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     "7:\n\t" \
     "st Z+, %B[kv]\n\t" \
     "st Z+, %B[xv]\n\t"
-#if defined(EXO_K_SHIFT_ALL)
-#if EXO_K_SHIFT_ALL < 8 || EXO_K_SHIFT_ALL >= 16 || (EXO_FORCE_LIMIT & 0xFF) != 0
-#error "the unrolled shift needs 8 <= EXO_K_SHIFT_ALL < 16 and a force limit with low byte 0"
-#endif
-/* Every period shifts by the same q, 8 <= q < 16 (codegen): the accumulator's top three
- * bytes are a >> 8 exactly (a 24-bit value), the remaining q - 8 bits are shifted out
- * unrolled, and the clamp tests t = v + LIM against [0, 2 LIM] (v = floor(a / 2^q)): 29
- * cycles a row against ~53 for the general shift above. */
-#undef HAL_GAIN_OUT
-#define HAL_GAIN_OUT(acc) \
-    ".rept " HAL_STR(EXO_K_SHIFT_ALL) " - 8\n\t" \
-    "asr %D[" #acc "]\n\t" \
-    "ror %C[" #acc "]\n\t" \
-    "ror %B[" #acc "]\n\t" \
-    ".endr\n\t" \
+/* After a byte shift (q >= 8): the accumulator's bytes B..D hold v = floor(a / 2^q);
+ * clamp v to [-LIM, LIM] by testing t = v + LIM against [0, 2 LIM], store -v. */
+#define HAL_GAIN_CLAMP_HI(acc) \
     "ldi %B[xv], hi8(" HAL_LIM_STR ")\n\t" /* t = v + LIM (LIM's low byte is 0) */ \
     "add %C[" #acc "], %B[xv]\n\t" \
     "adc %D[" #acc "], %[z]\n\t" \
@@ -239,6 +227,22 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     "7:\n\t" \
     "st Z+, %B[kv]\n\t" \
     "st Z+, %B[xv]\n\t"
+#if defined(EXO_K_SHIFT_ALL)
+#if EXO_K_SHIFT_ALL < 8 || EXO_K_SHIFT_ALL >= 16 || (EXO_FORCE_LIMIT & 0xFF) != 0
+#error "the unrolled shift needs 8 <= EXO_K_SHIFT_ALL < 16 and a force limit with low byte 0"
+#endif
+/* Every period shifts by the same q, 8 <= q < 16 (codegen): the accumulator's top three
+ * bytes are a >> 8 exactly (a 24-bit value), the remaining q - 8 bits are shifted out
+ * unrolled, and the clamp tests t = v + LIM against [0, 2 LIM] (v = floor(a / 2^q)): 29
+ * cycles a row against ~53 for the general shift above. */
+#undef HAL_GAIN_OUT
+#define HAL_GAIN_OUT(acc) \
+    ".rept " HAL_STR(EXO_K_SHIFT_ALL) " - 8\n\t" \
+    "asr %D[" #acc "]\n\t" \
+    "ror %C[" #acc "]\n\t" \
+    "ror %B[" #acc "]\n\t" \
+    ".endr\n\t" \
+    HAL_GAIN_CLAMP_HI(acc)
 #endif
 #if !defined(EXO_K_SHIFT_ALL) && defined(EXO_K_SHIFT_8_15)
 #if (EXO_FORCE_LIMIT & 0xFF) != 0
@@ -271,29 +275,7 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
     "dec %A[kv]\n\t" \
     "brne 3b\n\t" \
     "4:\n\t" \
-    "ldi %B[xv], hi8(" HAL_LIM_STR ")\n\t" \
-    "add %C[" #acc "], %B[xv]\n\t" \
-    "adc %D[" #acc "], %[z]\n\t" \
-    "brne 5f\n\t" \
-    "ldi %B[kv], lo8(2 * " HAL_LIM_STR " + 1)\n\t" \
-    "cp %B[" #acc "], %B[kv]\n\t" \
-    "ldi %B[kv], hi8(2 * " HAL_LIM_STR " + 1)\n\t" \
-    "cpc %C[" #acc "], %B[kv]\n\t" \
-    "brsh 6f\n\t" \
-    "clr %B[kv]\n\t" \
-    "sub %B[kv], %B[" #acc "]\n\t" \
-    "sbc %B[xv], %C[" #acc "]\n\t" \
-    "rjmp 7f\n\t" \
-    "5:\n\t" \
-    "brge 6f\n\t" \
-    "ldi %B[kv], lo8(" HAL_LIM_STR ")\n\t" \
-    "rjmp 7f\n\t" \
-    "6:\n\t" \
-    "ldi %B[kv], lo8(-" HAL_LIM_STR ")\n\t" \
-    "ldi %B[xv], hi8(-" HAL_LIM_STR ")\n\t" \
-    "7:\n\t" \
-    "st Z+, %B[kv]\n\t" \
-    "st Z+, %B[xv]\n\t"
+    HAL_GAIN_CLAMP_HI(acc)
 #endif
 #define HAL_DOT2_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1)
 #define HAL_DOT4_STATE HAL_DOT_LOAD_X HAL_DOT_MAC(a0) HAL_DOT_MAC(a1) HAL_DOT_MAC(a2) HAL_DOT_MAC(a3)
