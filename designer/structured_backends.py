@@ -130,7 +130,9 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
         raise ValueError(f"solve_cvxopt: kkt must be 'kron' or 'chol', got {kkt!r}")
     G = sp.vstack([-lmi.F for lmi in data.lmis], format="coo")
     h = np.concatenate([lmi.F0 for lmi in data.lmis])
-    Gc = cvxopt.spmatrix(G.data.tolist(), G.row.tolist(), G.col.tolist(), size=G.shape)
+    # from arrays, not lists: at 128 states the lists of G's entries took ~1 GB
+    Gc = cvxopt.spmatrix(cvxopt.matrix(G.data), cvxopt.matrix(G.row.astype(np.int64)),
+                         cvxopt.matrix(G.col.astype(np.int64)), size=G.shape)
     dims = {"l": 0, "q": [], "s": [lmi.k for lmi in data.lmis]}
     opts = {"show_progress": False, "abstol": tol, "reltol": reltol, "feastol": feastol,
             "maxiters": 60}

@@ -216,7 +216,7 @@ def kron_schur_kktsolver(
     def factor(W: dict[str, Any]) -> Callable[[Any, Any, Any], None]:
         rti = [np.array(r) for r in W["rti"]]
         Vs = [R @ R.T for R in rti]
-        chol = _robust_cholesky(builder.build(rti))
+        chol = _robust_cholesky(lambda: builder.build(rti))
 
         def _apply_h(v: Array) -> Array:
             # through the factors, as a Gram: going through V = rti rti' rounds away the
@@ -263,18 +263,24 @@ def _sym_from_lower(v: Array, k: int) -> Array:
     return L + np.tril(M, -1).T
 
 
-def _robust_cholesky(H: Array) -> tuple[Array, bool]:
-    """Cholesky of H (lower triangle read); near the optimum rounding can make it indefinite.
+def _robust_cholesky(build: Callable[[], Array]) -> tuple[Array, bool]:
+    """Cholesky of H = build() (lower triangle read), factorised in place.
 
-    A diagonal shift of 1e-14..1e-8 of its mean diagonal is an inexact Newton step, which the
-    interior point tolerates; the certificate does not depend on it.  When even that fails,
-    ArithmeticError tells CVXOPT to stop at the last iterate.
+    In place because at 128 states H alone is 1.2 GB and a copy of it was a fifth of the
+    measured 6 GB peak: H is C-ordered with its lower triangle filled, so H.T is the same
+    memory in LAPACK's order with the triangle as its upper one.  Near the optimum rounding
+    can make H indefinite: then it is rebuilt and shifted by 1e-14..1e-8 of its mean
+    diagonal, an inexact Newton step, which the interior point tolerates; the certificate
+    does not depend on it.  When even that fails, ArithmeticError tells CVXOPT to stop at
+    the last iterate.
     """
-    base = float(np.trace(H)) / H.shape[0]
     for rel in (0.0, 1e-14, 1e-12, 1e-10, 1e-8):
+        H = build()
+        if rel:
+            d = np.einsum("ii->i", H)
+            d += rel * float(d.mean())
         try:
-            shifted = H + rel * base * np.eye(H.shape[0]) if rel else H
-            return sla.cho_factor(shifted, lower=True, check_finite=False)
+            return sla.cho_factor(H.T, lower=False, overwrite_a=True, check_finite=False)
         except np.linalg.LinAlgError:
             continue
     raise ArithmeticError("Schur complement is not positive definite")
