@@ -168,12 +168,12 @@ def profile(n_esa: int) -> None:
     """Where the generic solve's time goes: problem build, cvxpy compilation, solver."""
     import cvxpy as cp
 
-    from designer.lmi import _scaled_problem
+    from designer.lmi import scaled_problem
     from designer.solvers import adapter, cvxpy_model
 
     model, rho, u_max = network(n_esa, "paper")
     g = np.ones(model.n_u, dtype=bool)
-    prob = _scaled_problem(model, g, g, ALPHA, rho, u_max, 1e-7, False)
+    prob = scaled_problem(model, g, g, ALPHA, rho, u_max, 1e-7, False)
     t0 = time.perf_counter()
     problem, *_ = cvxpy_model.build(prob)
     t1 = time.perf_counter()

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from designer.certificate import certify_best
-from designer.lmi import SolveRecord, Synthesis, _scaled_problem, _unscale, solve_mu
+from designer.lmi import SolveRecord, Synthesis, scaled_problem, solve_mu, unscale
 from designer.model import Model, is_stabilisable
 from designer.solvers import LmiProblem, SolverResult
 from designer.solvers.cvxopt_conic import solve_with_duals
@@ -176,7 +176,7 @@ def _solve_chain(
         if usable and Zu is None:
             Zu, mu_lower = Z, 1.0 / math.sqrt(nu_dual)
         if syn is None and res.P is not None:
-            P, Y, K = _unscale(model, g, res)
+            P, Y, K = unscale(model, g, res.P, res.Y)
             P, cert = certify_best(model, g, w, alpha, P, K, rho=rho, u_max=u_max)
             Y = np.where(g[:, None], K @ P, 0.0)
             if cert.certified:
@@ -216,7 +216,7 @@ def _decay_dual_solve(
     resort for the point.  Returns (synthesis, z normalised on W or None, lower bound on mu,
     solver calls).
     """
-    prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
+    prob = scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=False)
     syn, Z, mu_lower, calls = _solve_chain(model, g, w, alpha, rho, u_max, prob)
     z = None
     if Z is not None:
@@ -227,7 +227,7 @@ def _decay_dual_solve(
         if tot > 0:
             z = zz / tot
     if syn is None:
-        prob_in = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=True)
+        prob_in = scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input=True)
         syn, _, lower_in, c2 = _solve_chain(model, g, w, alpha, rho, u_max, prob_in)
         calls += c2
         mu_lower = max(mu_lower, lower_in)

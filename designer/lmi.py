@@ -31,16 +31,20 @@ from designer.certificate import Certificate, certify_best
 from designer.config import Config
 from designer.exceptions import DesignDimension
 from designer.model import Model, is_stabilisable, selection_vector
-from designer.solvers import SOLUTION_PRESENT, LmiProblem, SolverResult, adapter
+from designer.solvers import SOLUTION_PRESENT, LmiProblem, adapter
 
 __all__ = [
     "MethodResult",
     "SolveRecord",
     "Synthesis",
     "available_actuators",
+    "check_scalars",
     "disturbed_channels",
+    "scaled_matrices",
+    "scaled_problem",
     "solve_mu",
     "synthesize",
+    "unscale",
 ]
 
 Array = NDArray[np.float64]
@@ -133,11 +137,13 @@ def available_actuators(cfg: Config, n_u: int) -> NDArray[np.bool_]:
     return mask
 
 
-def _check_scalars(alpha: float, rho: float, u_max: float, p_min_eig: float) -> None:
+def check_scalars(caller: str, alpha: float, rho: float, u_max: float, p_min_eig: float
+                  ) -> None:
+    """Refuse a non-finite or non-positive alpha, rho, u_max or p_min_eig, naming ``caller``."""
     named = (("alpha", alpha), ("rho", rho), ("u_max", u_max), ("p_min_eig", p_min_eig))
     for label, value in named:
         if not (np.isfinite(value) and value > 0):
-            raise DesignDimension(f"solve_mu: {label} must be a finite number > 0, got {value}")
+            raise DesignDimension(f"{caller}: {label} must be a finite number > 0, got {value}")
 
 
 def _infeasible(
@@ -154,18 +160,23 @@ def _infeasible(
     )
 
 
-def _scaled_problem(
+def scaled_matrices(model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_]
+                    ) -> tuple[Array, Array, Array, Array, Array]:
+    """(A, B_g, Bd_w, C, D_g) in the solver's coordinates x = T z (``Model.state_scaling``):
+    A_z = T^-1 A T, B_z = T^-1 B, C_z = C T."""
+    t = model.state_scaling()
+    return (model.A * t[None, :] / t[:, None], model.Bu[:, g] / t[:, None],
+            model.Bd_all[:, w] / t[:, None], model.C * t[None, :], model.D[:, g])
+
+
+def scaled_problem(
     model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_], alpha: float, rho: float,
     u_max: float, p_min_eig: float, with_input: bool, per_actuator: bool = False,
 ) -> LmiProblem:
-    t = model.state_scaling()
-    # x = T z: A_z = T^-1 A T, B_z = T^-1 B, C_z = C T
+    """The SDP of (g, w, alpha) in the solver's coordinates, u_max shrunk by INPUT_MARGIN."""
+    A, B, Bd, C, D = scaled_matrices(model, g, w)
     return LmiProblem(
-        A=model.A * t[None, :] / t[:, None],
-        B=model.Bu[:, g] / t[:, None],
-        Bd=model.Bd_all[:, w] / t[:, None],
-        C=model.C * t[None, :],
-        D=model.D[:, g],
+        A=A, B=B, Bd=Bd, C=C, D=D,
         alpha=float(alpha),
         u2_over_rho2=(INPUT_MARGIN * u_max / rho) ** 2,
         p_min_eig=float(p_min_eig),
@@ -174,14 +185,14 @@ def _scaled_problem(
     )
 
 
-def _unscale(model: Model, g: NDArray[np.bool_], res: SolverResult) -> tuple[Array, Array, Array]:
-    """P, Y (full n_u rows) and K in x coordinates from a solver's scaled point."""
-    assert res.P is not None and res.Y is not None
+def unscale(model: Model, g: NDArray[np.bool_], Pz: Array, Yz: Array
+            ) -> tuple[Array, Array, Array]:
+    """P, Y (full n_u rows) and K in x coordinates from a solver's scaled P and Y_g."""
     t = model.state_scaling()
-    P = t[:, None] * res.P * t[None, :]
+    P = t[:, None] * Pz * t[None, :]
     P = 0.5 * (P + P.T)
     Y = np.zeros((model.n_u, model.n_x))
-    Y[g, :] = res.Y * t[None, :]
+    Y[g, :] = Yz * t[None, :]
     K = np.linalg.solve(P, Y.T).T
     return P, Y, K
 
@@ -231,7 +242,7 @@ def solve_mu(
         Certified from P and K in x coordinates; ``mu = inf`` without an SDP when the
         selection is not stabilisable (PBH), or when no point could be certified.
     """
-    _check_scalars(alpha, rho, u_max, p_min_eig)
+    check_scalars("solve_mu", alpha, rho, u_max, p_min_eig)
     g = selection_vector(inputs, model.n_u)
     w = selection_vector(disturbed, model.n_u)
     if not w.any():
@@ -271,7 +282,7 @@ def _solve_with(
     cert: Certificate | None = None
     input_active = False
     for with_input in (False, True) if input_lmi == "auto" else (True,):
-        prob = _scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input,
+        prob = scaled_problem(model, g, w, alpha, rho, u_max, p_min_eig, with_input,
                                per_actuator)
         res = mod.solve(prob)
         iterations += max(res.iterations, 0)
@@ -281,7 +292,7 @@ def _solve_with(
         if res.P is None or res.status not in SOLUTION_PRESENT:
             return _infeasible(model, g, w, alpha, record, f"solver status {res.status}")
         try:
-            P, Y, K = _unscale(model, g, res)
+            P, Y, K = unscale(model, g, res.P, res.Y)
         except np.linalg.LinAlgError:
             return _infeasible(model, g, w, alpha, record, "solver returned a singular P")
         P, cert = certify_best(model, g, w, alpha, P, K, rho=rho, u_max=u_max,

@@ -39,7 +39,15 @@ from numpy.typing import NDArray
 
 from designer.certificate import Certificate, certify_best
 from designer.exceptions import DesignDimension
-from designer.lmi import INPUT_MARGIN, SolveRecord, Synthesis, solve_mu
+from designer.lmi import (
+    INPUT_MARGIN,
+    SolveRecord,
+    Synthesis,
+    check_scalars,
+    scaled_matrices,
+    solve_mu,
+    unscale,
+)
 from designer.model import Model, is_stabilisable, selection_vector
 from designer.structured_backends import BackendResult, solve_cvxopt
 from designer.structured_conic import Subsystem, build_conic, split_solution
@@ -52,13 +60,6 @@ Array = NDArray[np.float64]
 # Relative agreement expected between this solver's certified mu and the generic one's:
 # both are interior-point optima at reltol 1e-6 on nu, certified from their own (P, K).
 MU_RTOL = 1e-4
-
-
-def _scaled(model: Model, g: NDArray[np.bool_], w: NDArray[np.bool_]
-            ) -> tuple[Array, Array, Array, Array, Array, Array]:
-    t = model.state_scaling()
-    return (model.A * t[None, :] / t[:, None], model.Bu[:, g] / t[:, None],
-            model.Bd_all[:, w] / t[:, None], model.C * t[None, :], model.D[:, g], t)
 
 
 def describe_structure(model: Model, inputs: object, disturbed: object) -> Reduction:
@@ -77,7 +78,7 @@ def describe_structure(model: Model, inputs: object, disturbed: object) -> Reduc
     """
     g = selection_vector(inputs, model.n_u)
     w = selection_vector(disturbed, model.n_u)
-    A, B, W, C, D, _ = _scaled(model, g, w)
+    A, B, W, C, D = scaled_matrices(model, g, w)
     return reduce_problem(A, B, W, C, D, model.n_mass)
 
 
@@ -128,24 +129,6 @@ def _assemble(red: Reduction, sols: list[tuple[Array, Array]], n: int, s: int
     return 0.5 * (P + P.T), Y
 
 
-def _unscaled(model: Model, g: NDArray[np.bool_], t: Array, Pz: Array, Yz: Array
-              ) -> tuple[Array, Array, Array]:
-    P = t[:, None] * Pz * t[None, :]
-    P = 0.5 * (P + P.T)
-    Y = np.zeros((model.n_u, model.n_x))
-    Y[g, :] = Yz * t[None, :]
-    K = np.linalg.solve(P, Y.T).T
-    return P, Y, K
-
-
-def _check(alpha: float, rho: float, u_max: float, p_min_eig: float) -> None:
-    for label, value in (("alpha", alpha), ("rho", rho), ("u_max", u_max),
-                         ("p_min_eig", p_min_eig)):
-        if not (np.isfinite(value) and value > 0):
-            raise DesignDimension(
-                f"solve_mu_structured: {label} must be a finite number > 0, got {value}")
-
-
 def solve_mu_structured(
     model: Model,
     inputs: object,
@@ -184,7 +167,7 @@ def solve_mu_structured(
         As :func:`designer.lmi.solve_mu`; ``record.stage`` names the structure used, e.g.
         ``"structured[2 groups, 1 identical, 1 mirrored]"`` or ``"structured[none]"``.
     """
-    _check(alpha, rho, u_max, p_min_eig)
+    check_scalars("solve_mu_structured", alpha, rho, u_max, p_min_eig)
     g = selection_vector(inputs, model.n_u)
     w = selection_vector(disturbed, model.n_u)
     if not w.any():
@@ -195,7 +178,7 @@ def solve_mu_structured(
         raise DesignDimension(f"solve_mu_structured: fallback must be 'direct' or 'generic', "
                               f"got {fallback!r}")
     t0 = time.perf_counter()
-    A, B, W, C, D, t = _scaled(model, g, w)
+    A, B, W, C, D = scaled_matrices(model, g, w)
     red = reduce_problem(A, B, W, C, D, model.n_mass, mirror=mirror)
     label = (f"structured[{red.groups} groups, {red.identical} identical, "
              f"{red.mirrored} mirrored]" if red.applies else "structured[none]")
@@ -223,7 +206,7 @@ def solve_mu_structured(
         Pz, Yz = _assemble(red, sols, model.n_x, int(g.sum()))
         if not joint and np.linalg.eigvalsh(Pz)[0] < p_min_eig:
             continue  # the relaxation left P too close to singular: impose P >= eps I
-        out = _unscaled(model, g, t, Pz, Yz)
+        out = unscale(model, g, Pz, Yz)
         P_best, cert = certify_best(model, g, w, alpha, out[0], out[2], rho=rho, u_max=u_max)
         out = (P_best, out[2] @ P_best, out[2])
         if cert.input_ratio <= 1.0:
