@@ -20,7 +20,8 @@ Two output models are measured, because they decide whether the reductions apply
 * ``stacked``: p = [C x; D u], the same weights without that pairing (mirror-symmetric).
 
 Usage: ``python bench/scaling.py [--sizes 4 8 16 32] [--cap 120] [--family paper stacked]``;
-``--profile N`` instead prints where the generic solve spends its time at N ESAs.
+``--profile N`` instead prints the cost of building and compiling the generic cvxpy problem
+and where the default (direct) solve spends its time at N ESAs.
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ def bench(sizes: list[int], families: list[str], cap: float, methods: list[str])
 
 
 def profile(n_esa: int) -> None:
-    """Where the generic solve's time goes: problem build, cvxpy compilation, solver."""
+    """The generic problem's build and cvxpy compile time; a CPU profile of the default solve."""
     import cvxpy as cp
 
     from designer.lmi import scaled_problem
@@ -181,7 +182,7 @@ def profile(n_esa: int) -> None:
     t2 = time.perf_counter()
     prof = cProfile.Profile(time.process_time)
     prof.enable()
-    res = adapter("auto").solve(prob)  # builds and compiles again, then solves
+    res = adapter("auto").solve(prob)
     prof.disable()
     print(f"N = {n_esa} ({model.n_x} states): build {t1 - t0:.3f} s, cvxpy compile "
           f"{t2 - t1:.3f} s, adapter solve {res.wall_s:.2f} s wall ({res.solver}, "
@@ -199,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cap", type=float, default=120.0,
                     help="skip a solve predicted to take longer (s); default 120")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    ap.add_argument("--profile", type=int, metavar="N", help="profile the generic solve")
+    ap.add_argument("--profile", type=int, metavar="N",
+                    help="profile the default solve and the generic build")
     args = ap.parse_args(argv)
     if args.profile:
         profile(args.profile)
