@@ -639,6 +639,36 @@ class SelectionSearch:
                 cheap, _ = self.node_lower(cL, cU, k)
                 push(max(lb, cheap), cL, cU, False)
 
+    # ------------------------------------------------------------------ time-limited starts
+    def _anytime_start(self, ks: list[int], incumbents: bool) -> None:
+        """Under a time limit, bounds and selections for every row before any row's search.
+
+        A row's search dives for its incumbent before it spends SDPs on bounds, so a search
+        stopped early held no bound at all (16 ESAs, 30 s: lower bound 0) and the rows after
+        the stopped one had no selection.  One SDP with every available ESA on gives every
+        node a bound through its dual charges (item 4 of the module text: I_e contains every
+        U); with ``incumbents``, each row k then gets the selection of the k ESAs that dual
+        charges least (the required ones first), one SDP each, so that a front stopped in its
+        first row still has a certified selection in every row.
+        """
+        if self.deadline is None:
+            return
+        try:
+            root = self.evaluate(self.allowed, self.W_of(self.allowed), bound=True)
+            if not incumbents:
+                return
+            charge = root.z if root.z is not None else np.zeros(self.n)
+            free = sorted(_esas(self.allowed & ~self.required), key=lambda e: (charge[e - 1], e))
+            for k in ks:
+                m = k - self.required.bit_count()
+                if m < 0 or m > len(free):
+                    continue
+                S = self.required | sum(1 << (e - 1) for e in free[:m])
+                if self.stabilisable(S):
+                    self.evaluate(S, self.W_of(S))
+        except _Deadline:
+            return
+
     # ------------------------------------------------------------------ problems
     def fewest(self, target_mu: float) -> tuple[RowOutcome | None, list[RowOutcome]]:
         """Fewest ESAs with mu <= target_mu, tie-broken by the smallest mu.
@@ -651,6 +681,7 @@ class SelectionSearch:
         lo = max(1, self.required.bit_count())
         hi = self.allowed.bit_count()
         rows: dict[int, RowOutcome] = {}
+        self._anytime_start([], incumbents=False)
 
         def probe(k: int) -> RowOutcome:
             if k not in rows:
@@ -694,7 +725,9 @@ class SelectionSearch:
         rows: list[RowOutcome] = []
         lower = math.inf
         lo = max(1, self.required.bit_count())
-        for k in range(lo, self.allowed.bit_count() + 1):
+        ks = list(range(lo, self.allowed.bit_count() + 1))
+        self._anytime_start(ks, incumbents=False)
+        for k in ks:
             r = self.row(k, best_obj - weight * k)
             rows.append(r)
             lower = min(lower, r.lower + weight * k)
@@ -704,6 +737,10 @@ class SelectionSearch:
                 best_obj = r.best.mu + weight * k
                 best = r
             if not r.proven:
+                # the rows not searched bound the optimum too: by the memo, or by weight k
+                for k2 in ks[ks.index(k) + 1:]:
+                    lower = min(lower, self.node_lower(self.required, self.allowed, k2)[0]
+                                + weight * k2)
                 break
         return best, rows, min(lower, best_obj)
 
@@ -719,6 +756,7 @@ class SelectionSearch:
         ks = list(range(lo, self.allowed.bit_count() + 1))
         if self.disturbance == "external":
             ks.reverse()
+        self._anytime_start(ks, incumbents=True)
         below = 0.0
         for k in ks:
             r = self.row(k, root_lower=below if self.disturbance == "external" else 0.0)

@@ -156,15 +156,19 @@ class _SchurBuilder:
             H[c, :] = h
             H[:, c] = h
 
-    def build(self, rtis: Sequence[Array]) -> Array:
-        """H for the scalings V_k = rti_k rti_k'.
+    def build(self, rtis: Sequence[Array], out: Array | None = None) -> Array:
+        """H for the scalings V_k = rti_k rti_k', into ``out`` (m x m, overwritten) if given.
 
         The W's are formed as products of the scaled factors rti' L and rti' R, not through
         V: near the optimum V's eigenvalues spread over 20 decades, and going through V
         rounds away the small directions that the Newton step needs (measured: the solver
         then stalls at dual residual 1e-4 on small networks that CVXOPT's Gram form solves).
         """
-        H = np.zeros((self.m, self.m))
+        if out is None:
+            H = np.zeros((self.m, self.m))
+        else:
+            H = out
+            H.fill(0.0)
         for lmi, R in zip(self.lmis, rtis, strict=True):
             SL = [R.T @ term.L for term in lmi.terms]
             SR = [R.T @ term.R for term in lmi.terms]
@@ -212,11 +216,16 @@ def kron_schur_kktsolver(
     G_blocks = [(-lmi.F).tocsc() for lmi in lmis]
     GT = [Gk.T.tocsr() for Gk in G_blocks]
     sizes = [lmi.k for lmi in lmis]
+    # One H for the whole solve, factorised in place each Newton step.  conelp calls a
+    # ``solve`` only until it asks for the next factorisation, so the old factor is dead when
+    # the buffer is rebuilt; a fresh H per step kept two alive (the old one referenced by the
+    # solve conelp still held): 2.4 of the 4.96 GB peak at 128 states.
+    buffer = np.empty((m, m))
 
     def factor(W: dict[str, Any]) -> Callable[[Any, Any, Any], None]:
         rti = [np.array(r) for r in W["rti"]]
         Vs = [R @ R.T for R in rti]
-        chol = _robust_cholesky(lambda: builder.build(rti))
+        chol = _robust_cholesky(lambda: builder.build(rti, out=buffer))
 
         def _apply_h(v: Array) -> Array:
             # through the factors, as a Gram: going through V = rti rti' rounds away the

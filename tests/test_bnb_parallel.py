@@ -173,6 +173,9 @@ def test_time_limited_method_c_returns_a_certified_selection(monkeypatch):
     assert mu ** 2 <= 0.4
     assert d["lower"] <= d["upper"] == pytest.approx(mu, rel=1e-12)
     assert d["gap"] == pytest.approx(d["upper"] - d["lower"]) and d["gap"] > 0
+    # the root SDP (every ESA on) solved first: its dual bounds every singleton, so the
+    # lower bound is not the trivial 0 even though no node bound was reached
+    assert d["lower"] > 0.3 * d["upper"]
 
 
 def test_time_limited_front_rows_are_certified_and_bounded(monkeypatch):

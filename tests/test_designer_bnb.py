@@ -205,6 +205,49 @@ def test_deadline_returns_certified_incumbent_with_gap():
     assert r.best.mu - r.lower > 0
 
 
+
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_time_limited_front_has_a_selection_and_a_valid_bound_in_every_row(seed):
+    """Stopped inside its first row, the front still certifies a selection of every size
+    and bounds every row from below (the root SDP's dual), not by 0."""
+    n = 8
+    syn = Synthetic(n, seed, mirror=False, additive=True)
+    brute = brute_rows(syn.value, n, "actuator", (1 << n) - 1)
+    s = SelectionSearch(n, syn.evaluate, syn.stabilisable, "actuator", deadline=n + 3,
+                        clock=lambda: syn.calls)
+    rows = {r.k: r for r in s.front()}
+    assert not all(r.proven for r in rows.values())
+    for k in range(1, n + 1):
+        best_mu = brute[k][0]
+        r = rows.get(k)
+        lower = r.lower if r is not None else s.node_lower(0, (1 << n) - 1, k)[0]
+        best = r.best if r is not None else s.best_known(k)
+        if not math.isfinite(best_mu):
+            continue
+        assert best is not None and best.certified and best.inputs.bit_count() == k
+        assert best.mu == pytest.approx(syn.value(best.inputs, best.inputs))
+        assert 0 < lower <= best_mu * (1 + 1e-12) <= best.mu * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("dist", ["actuator", "external"])
+@pytest.mark.parametrize(("seed", "stop"), [(5, 5), (5, 12), (6, 6), (7, 9), (8, 14)])
+def test_time_limited_weighted_bound_covers_the_rows_not_searched(seed, stop, dist):
+    """The weighted search stopped in row k must bound the rows after it as well: under
+    ``external`` (seed 5) the optimum lies in row 8, below row 1's bound."""
+    n = 8
+    syn = Synthetic(n, seed, mirror=False, additive=seed % 2 == 1)
+    brute = brute_rows(syn.value, n, dist, (1 << n) - 1)
+    for w in (0.0, 0.01, 0.3):
+        syn.calls = 0
+        s = SelectionSearch(n, syn.evaluate, syn.stabilisable, dist, deadline=stop,
+                            clock=lambda: syn.calls)
+        row, _, lower = s.weighted(w)
+        obj = min(v + w * k for k, (v, _) in brute.items())
+        assert lower <= obj * (1 + 1e-9), (w, lower, obj)
+        if row is not None and row.best is not None:
+            assert obj <= row.best.mu + w * row.k + 1e-12
+
+
 def test_orbital_branching_uses_the_group():
     syn = Synthetic(6, 7, mirror=True, additive=True)
     g = syn.group(True)
