@@ -138,7 +138,7 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
     # CVXOPT's own step on top doubled the triangular solves (10 a Newton step at 64 states,
     # 1.7 of 9.6 s; memory-bound, 0.25 s each at 128 states) with the same iterations and mu
     opts = {"show_progress": False, "abstol": tol, "reltol": reltol, "feastol": feastol,
-            "maxiters": 60, "refinement": 0 if kkt == "kron" else 1}
+            "maxiters": 60}
     if kkt == "kron":
         kktsolver = kron_schur_kktsolver(data.lmis, data.variables, data.m)
     else:

@@ -17,8 +17,8 @@ an LMI, E = e_i e_j', F = e_r e_s':
 two pure ones by transposition.)  So H costs O(k^2 n) for the W's plus O(m^2) for the
 entries, a C loop (:mod:`designer.native`), instead of O(m k^3): 8-15x less per Newton step
 at 32-64 states.  The few variables no term describes (nu) take their columns of H from the
-sparse map.  The Newton equations are then solved by a dense Cholesky of H, refined against
-the exact operator.  Only semidefinite cones and no equality constraints are handled (ours).
+sparse map.  The Newton equations are then solved by a dense Cholesky of H (CVXOPT refines
+each solve against the full KKT system).  Only semidefinite cones and no equality constraints are handled (ours).
 """
 
 from __future__ import annotations
@@ -35,15 +35,18 @@ from numpy.typing import NDArray
 from designer.native import ExoVar, kron_library
 from designer.structured_conic import Lmi, Variable
 
-__all__ = ["REFINE_STEPS", "kron_schur_kktsolver", "schur_complement"]
+__all__ = ["kron_schur_kktsolver", "schur_complement"]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int32]
 
-# Iterative refinement steps per Newton solve: near the optimum H's Cholesky is only accurate
-# to cond(H) * eps; one or two cheap steps (O(nnz(G) + k^3)) against the exact operator
-# restore the accuracy CVXOPT's stopping test needs.
-REFINE_STEPS = 1
+# No refinement here: CVXOPT refines every Newton solve once against the full KKT system
+# (its default for 's' cones), which also corrects the scaled z part that a refinement of H
+# alone cannot.  Measured on the singleton {11} of a 16-ESA chain (64 states): refining H
+# instead, the residuals stalled and diverged after iteration 30 (60 iterations, "unknown",
+# dual residual 2.3e-5, so the branch and bound fell back to a 43 s solve); CVXOPT's
+# refinement alone: "optimal" in 28 iterations, 4.1 s; both: 29 iterations, 5.3 s (twice the
+# triangular solves, memory-bound at 128 states).
 
 
 @dataclass(frozen=True)
@@ -227,15 +230,6 @@ def kron_schur_kktsolver(
         Vs = [R @ R.T for R in rti]
         chol = _robust_cholesky(lambda: builder.build(rti, out=buffer))
 
-        def _apply_h(v: Array) -> Array:
-            # through the factors, as a Gram: going through V = rti rti' rounds away the
-            # small directions (measured: refinement through V made the solver stall)
-            out = np.zeros(m)
-            for Gk, GkT, R, k in zip(G_blocks, GT, rti, sizes, strict=True):
-                Mk = (Gk @ v).reshape((k, k), order="F")
-                out += GkT @ (R @ (R.T @ Mk @ R) @ R.T).reshape(-1, order="F")
-            return out
-
         def solve(x: Any, y: Any, z: Any) -> None:
             zbuf, xbuf = _view(z), _view(x)
             zv = zbuf.copy()
@@ -248,9 +242,6 @@ def kron_schur_kktsolver(
                 rhs += GkT @ (V @ Zk @ V).reshape(-1, order="F")
                 off += k * k
             ux = sla.cho_solve(chol, rhs, check_finite=False)
-            for _ in range(REFINE_STEPS):
-                res = rhs - _apply_h(ux)
-                ux = ux + sla.cho_solve(chol, res, check_finite=False)
             out = np.empty_like(zv)
             off = 0
             for Gk, R, Zk, k in zip(G_blocks, rti, Zs, sizes, strict=True):
