@@ -6,19 +6,26 @@ Runs the design's AVR build (``make avr PIL=1``) for the whole scenario and prin
 per control step (``exo_app_tick``, entry to return, interrupts inside it included) min /
 median / max, the CPU load at the control rate, the tick -> last PWM write latency, the
 worst interrupt latency per vector, the stack high-water mark (lowest SP seen, and the
-firmware's painted stack read back), the hottest functions of the step, and the
+firmware's painted stack read back), the longest step in parts (estimate, gain kernel, the
+rest) against the lower bound below, flash and RAM, the hottest functions of the step, and the
 simulation's speed in simulated cycles per wall (and CPU) second.
 
 Lower bound of the step
 -----------------------
-The step's arithmetic is the gain product, ``n_active x n_x`` multiply-accumulates of a
-16-bit gain by a 16-bit state into 32 bits (the alpha-beta estimator, 3 such products per
-sensor, runs before the tick, in the main loop's idle time once the ADC interrupt has
-delivered the counts).  On the ATmega2560 a 16x16->32 product takes four hardware
-multiplies (MUL, MULSU), 2 cycles each:
+The step (``exo_app_tick``) holds the estimate, u = -K x, the PWM update and the telemetry
+enqueue (the frame is marked due; its CRC and COBS framing run in the idle time after the
+step, from the state the step left).  Its arithmetic is:
 
-* floor: MACs x 8 cycles, the multiplies alone (operands already in registers, additions
-  free) -- no implementation can be faster;
+* the alpha-beta estimator (``hal_estimate``), ``n_mass`` sensors of three rounding 16x16
+  products each, round(s k / 2^16): the prediction v tsv and the corrections r a, r b;
+* the gain product (``hal_gain_rows``), ``n_active x n_x`` multiply-accumulates of a 16-bit
+  gain by a 16-bit state into 32 bits.
+
+On the ATmega2560 a 16x16 product takes four hardware multiplies (MUL, MULSU), 2 cycles
+each:
+
+* floor: (MACs + 3 n_mass) x 8 cycles, the multiplies alone (operands already in
+  registers, additions free) -- no implementation of this arithmetic can be faster;
 * kernel: MACs x 23 cycles + 5 cycles per state and group of 4 (or 2) rows + 3 per state
   once, what the firmware's ``hal_gain_rows`` loop executes: the 8 of the multiplies, 1 MOVW
   + 10 single-cycle ADD/ADC (the non-overlapping kl*xl and kh*xh added as one 32-bit word;
@@ -30,15 +37,24 @@ multiplies (MUL, MULSU), 2 cycles each:
   is the practical limit of any exact 16x16->32 fixed-point product on this core.  After
   the loop, each row's shift, clamp and negation take ~29 cycles more when every period has
   the same shift (unrolled), ~40 when the shifts differ but lie in 8..15 (a rotation
-  design: the byte shift, EXO_K_SHIFT_8_15), ~66 otherwise.
+  design: the byte shift, EXO_K_SHIFT_8_15), ~66 otherwise;
+* estimator: per sensor what ``hal_estimate`` executes for a sensor inside the window with
+  no clamp: 3 x 20 cycles of products (4 multiplies, 9 adds, the rounding bit's 3), 2 x 12
+  cycles of saturating adds on the position limits (add, overflow test, two compares
+  against the limit pair in registers), 7 each for the innovation's and the velocity's
+  (the velocity's clamp is INT16_MAX: the overflow test and -2^15), 21 of loads and stores
+  (count, x, v, and v's high byte into r23 for MULSU), 8 of range check, 6 to subtract the
+  zero and the shift by POS_SHIFT (8 cycles for 5), 2 to jump over the out-of-window path:
+  135 + the shift; plus ~134 once (the call, saving 18 registers, loading the constants).
 
 The 8000-cycle budget (DESIGN.md) therefore leaves ``8000 / MACs`` cycles per MAC for
-everything, the PWM update and the telemetry snapshot included.
+everything, the estimator, the PWM update and the bookkeeping included.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -49,10 +65,28 @@ sys.path.insert(0, str(ROOT))
 from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary  # noqa: E402
 from hil.pil.run import PilOptions, run_pil  # noqa: E402
 
-FLOOR_CYCLES_PER_MAC = 8
+FLOOR_CYCLES_PER_MAC = 8  # also per 16x16 product of the estimator: 4 MUL/MULSU
 KERNEL_CYCLES_PER_MAC = 23
 KERNEL_CYCLES_PER_STATE_AND_GROUP = 5
 KERNEL_CYCLES_PER_STATE_ONCE = 3  # sum_j x'_j, in the first group's pass
+ESTIMATOR_PRODUCTS_PER_SENSOR = 3  # v tsv, r a, r b
+ESTIMATOR_CYCLES_PER_SENSOR = 135  # hal_estimate's common path, the shift by POS_SHIFT apart
+ESTIMATOR_CYCLES_ONCE = 134  # its call, register saves and constant loads
+STEP_PARTS = {"estimate": ("hal_estimate",), "u = -K x kernel": ("hal_gain_rows",)}
+
+
+def shift_cycles(pos_shift: int) -> int:
+    """hal_estimate's count << POS_SHIFT: a byte move from 8, SWAP for 4 bits at once."""
+    if pos_shift >= 8:
+        return 2 + (pos_shift - 8)
+    if pos_shift >= 4:
+        return 6 + 2 * (pos_shift - 4)
+    return 2 * pos_shift
+
+
+def estimator_cycles(n_mass: int, pos_shift: int) -> int:
+    """Cycles of hal_estimate with every sensor inside the window and no clamp."""
+    return n_mass * (ESTIMATOR_CYCLES_PER_SENSOR + shift_cycles(pos_shift)) + ESTIMATOR_CYCLES_ONCE
 
 
 def kernel_cycles(n_active: int, n_x: int) -> int:
@@ -81,11 +115,16 @@ def main() -> int:
             design = write_fixture(Path(tmp) / "design.json")
         res = run_pil(design, PilOptions(duration_s=args.duration, substeps=args.substeps,
                                          amplitude=args.amplitude), Path(tmp) / "work")
+        size = res.build.elf.parent / "size.txt"  # avr-size -A of the PIL build
+        sections = dict(re.findall(r"^(\.\w+)\s+(\d+)", size.read_text(), re.M))
     d, rep = res.design, res.harness
     tm = timing_summary(rep, d.control_rate_hz)
     n_active = max(int(g.sum()) for g in d.gammas)
     macs = n_active * d.n_x
     kernel = kernel_cycles(n_active, d.n_x)
+    est_model = estimator_cycles(d.n_mass, res.build.generated.fmt.pos_shift)
+    products = macs + ESTIMATOR_PRODUCTS_PER_SENSOR * d.n_mass
+    floor = products * FLOOR_CYCLES_PER_MAC
     period = rep["f_cpu"] / d.control_rate_hz
     s = tm["step_cycles"]
     print(f"design {design} ({d.n_x} states, {d.n_u} ESAs, {n_active} active), "
@@ -99,14 +138,25 @@ def main() -> int:
     load = tm["cpu_load_at_rate"]
     print(f"CPU load at {d.control_rate_hz} Hz: mean {100 * load['mean']:.1f} %, median "
           f"{100 * load['median']:.1f} %, worst {100 * load['max']:.1f} % (budget 25 %)")
-    print(f"lower bound: {macs} MACs ({n_active} x {d.n_x} gain): floor "
-          f"{macs * FLOOR_CYCLES_PER_MAC} cycles ({FLOOR_CYCLES_PER_MAC}/MAC), the firmware's "
-          f"kernel {kernel} cycles ({KERNEL_CYCLES_PER_MAC}/MAC + "
+    print(f"lower bound: {macs} MACs ({n_active} x {d.n_x} gain) + "
+          f"{ESTIMATOR_PRODUCTS_PER_SENSOR * d.n_mass} estimator products "
+          f"({ESTIMATOR_PRODUCTS_PER_SENSOR} x {d.n_mass} sensors) = {products} 16x16 products: "
+          f"floor {floor} cycles ({FLOOR_CYCLES_PER_MAC} each, the multiplies alone); the "
+          f"firmware's kernel loop {kernel} cycles ({KERNEL_CYCLES_PER_MAC}/MAC + "
           f"{KERNEL_CYCLES_PER_STATE_AND_GROUP}/state/group + "
-          f"{KERNEL_CYCLES_PER_STATE_ONCE}/state); measured median is "
-          f"{s['median'] / (macs * FLOOR_CYCLES_PER_MAC):.1f}x the floor, "
-          f"{s['median'] / macs:.1f} cycles per MAC all told, {s['median'] - kernel} cycles "
-          f"beside the kernel; the budget allows {STEP_BUDGET_CYCLES / macs:.1f} per MAC")
+          f"{KERNEL_CYCLES_PER_STATE_ONCE}/state) and estimator {est_model} cycles "
+          f"({ESTIMATOR_CYCLES_PER_SENSOR} + "
+          f"{shift_cycles(res.build.generated.fmt.pos_shift)}/sensor + "
+          f"{ESTIMATOR_CYCLES_ONCE}): {kernel + est_model} together; the budget allows "
+          f"{STEP_BUDGET_CYCLES / macs:.1f} cycles per MAC for everything")
+    prof = {p["function"]: int(p["cycles"]) for p in rep.get("max_step_profile", [])}
+    parts = {name: sum(prof.get(f, 0) for f in fns) for name, fns in STEP_PARTS.items()}
+    rest = s["max"] - sum(parts.values())
+    print(f"the longest step ({s['max']} cycles) in parts: "
+          + ", ".join(f"{name} {c}" for name, c in parts.items())
+          + f", the rest (tick bookkeeping, duty conversion, PWM writes, telemetry enqueue) "
+          f"{rest}; {s['max'] - STEP_BUDGET_CYCLES:+d} against the budget, "
+          f"{s['max'] / floor:.1f}x the floor")
     a = tm["actuation_latency_cycles"]
     print(f"tick -> last PWM compare write: min {a['min']}  median {a['median']}  max {a['max']} "
           "cycles")
@@ -119,6 +169,9 @@ def main() -> int:
     print(f"stack: {st['max_depth']} bytes (lowest SP seen), {st['painted_depth']} bytes "
           f"(painted stack read back); static RAM {static} bytes; total "
           f"{static + st['painted_depth']} of 4096 allowed")
+    sec = {k: int(v) for k, v in sections.items()}
+    print(f"flash {sec.get('.text', 0) + sec.get('.data', 0)} bytes (.text + .data), RAM "
+          f"{sec.get('.data', 0) + sec.get('.bss', 0)} bytes (.data + .bss) of the PIL build")
     fw = tm["firmware_symbols"]
     if fw:
         print(f"firmware's own counters: {fw}")

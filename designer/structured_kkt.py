@@ -18,7 +18,8 @@ two pure ones by transposition.)  So H costs O(k^2 n) for the W's plus O(m^2) fo
 entries, a C loop (:mod:`designer.native`), instead of O(m k^3): 8-15x less per Newton step
 at 32-64 states.  The few variables no term describes (nu) take their columns of H from the
 sparse map.  The Newton equations are then solved by a dense Cholesky of H (CVXOPT refines
-each solve against the full KKT system).  Only semidefinite cones and no equality constraints are handled (ours).
+each solve against the full KKT system).  Only semidefinite cones and no equality
+constraints are handled (ours).
 """
 
 from __future__ import annotations

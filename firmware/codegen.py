@@ -24,7 +24,7 @@ from designer.exceptions import ExoUserError
 from firmware.design_io import FirmwareDesign, load_design
 from firmware.pins import PinMap, validate_pin_map
 from firmware.protocol_spec import Spec, load_spec
-from firmware.quantise import FORCE_LIMIT, FixedFormat, quantise
+from firmware.quantise import FORCE_LIMIT, INT16_MAX, FixedFormat, QuantisationError, quantise
 
 __all__ = [
     "FW_VERSION",
@@ -134,6 +134,10 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         fw.get("adc_channels", []), d.n_u, d.n_mass, bool(fw.get("can", False)),
     )
     fmt = quantise(d, t["pwm_top"])
+    if fmt.vel_limit != INT16_MAX:
+        # hal_estimate clamps the velocity estimate at INT16_MAX (firmware/hal/hal.h)
+        raise QuantisationError(f"{src}: velocity limit {fmt.vel_limit}: the firmware's "
+                                f"estimator clamps at {INT16_MAX}")
     kw: dict[str, Any] = {"NX": d.n_x, "NU": d.n_u}
     spec = load_spec(kw) if spec_path is None else load_spec(kw, spec_path)
     telem = spec.header_len + spec.frame("telemetry").payload_len + 4

@@ -31,6 +31,7 @@ from firmware.design_io import FirmwareDesign
 __all__ = [
     "EST_Q",
     "FORCE_LIMIT",
+    "INT16_MAX",
     "INT32_MAX",
     "FixedFormat",
     "QuantisationError",
@@ -152,7 +153,7 @@ def quantise(d: FirmwareDesign, pwm_top: int) -> FixedFormat:
         w_max = 2 * math.pi * d.est_rate_hz / 10
     x_half = half_counts * mpc
     v_range = 4.0 * w_max * x_half
-    vel_limit = INT16_MAX
+    vel_limit = INT16_MAX  # the firmware's estimator clamps here (hal_estimate, hal.h)
     vel_lsb = v_range / vel_limit
     # beta's velocity correction beta*pos_lsb/(Ts*vel_lsb) must stay below 1 (a 0.16
     # mantissa); coarsen the velocity LSB, i.e. widen the range, if it would not.

@@ -18,7 +18,12 @@ import pytest
 from hil.build import build_sil
 from hil.lockstep import Scenario
 from hil.pil.agreement import timing_bound
-from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary
+from hil.pil.commands import (
+    STEP_BUDGET_CYCLES,
+    STEP_GROWTH_ALLOWED,
+    STEP_MEASURED_CYCLES,
+    timing_summary,
+)
 from hil.pil.run import PilOptions, build_pil_firmware, run_pil
 from hil.run import simulate
 from hil.sil_lib import SilFirmware
@@ -59,10 +64,15 @@ def test_the_pil_run_completes_the_scenario_and_the_firmware_talks(pil_and_sil) 
     assert t.enable[1:].all()
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 6 item 3, open: the honest step (estimate + u = -K x + PWM + telemetry enqueue) "
+    "is 10 283 cycles for 8 x 32 gains and 16 sensors, the gain kernel alone 6 763 of it; "
+    "parts and floor: bench/firmware_cycles.py"))
 def test_control_step_fits_the_cycle_budget_with_all_eight_esas(pil_and_sil) -> None:
     """DESIGN.md / issue 6: one control step <= 8000 cycles (0.5 ms, 25 % of a 500 Hz
     period), measured on the AVR image in simavr, with every ESA active (the 8 x 32 gain,
-    the most work any design asks of the step), the start command's tick included."""
+    the most work any design asks of the step), the start command's tick included.  The
+    step is the whole of it: test_the_step_holds_the_estimate_and_the_gain_product."""
     res = pil_and_sil["res"]
     tm = timing_summary(res.harness, res.design.control_rate_hz)
     s = tm["step_cycles"]
@@ -72,6 +82,20 @@ def test_control_step_fits_the_cycle_budget_with_all_eight_esas(pil_and_sil) -> 
         f"exo_app_tick takes {s['min']}/{s['median']}/{s['max']} cycles (min/median/max), "
         f"budget {STEP_BUDGET_CYCLES}; the longest step: {tm['max_step_profile'][:6]}"
     )
+
+
+def test_the_step_holds_the_estimate_and_the_gain_product(pil_and_sil) -> None:
+    """What the budget measures is the step the issue names: the estimator runs inside
+    exo_app_tick (hal_estimate), not in the idle time before it, as does u = -K x
+    (hal_gain_rows); the PWM writes are inline in exo_app_tick."""
+    res = pil_and_sil["res"]
+    prof = {p["function"]: p["cycles"] for p in res.harness["max_step_profile"]}
+    assert prof.get("hal_estimate", 0) > 0 and prof.get("hal_gain_rows", 0) > 0, prof
+    # every running step: the 16 sensors' estimate and the 8 x 32 product, at least their
+    # multiplies (4 of 2 cycles a 16x16 product)
+    d = res.design
+    floor = (d.n_u * d.n_x + 3 * d.n_mass) * 8
+    assert res.harness["step"]["max"] >= floor
 
 
 def test_no_control_tick_is_missed(pil_and_sil) -> None:
@@ -161,3 +185,16 @@ def test_the_avr_build_computes_bit_for_bit_what_the_sil_build_computes(pil_and_
     assert al.offset is None  # the per-step provenance explained it, not a fixed offset
     assert al.frames >= 0.9 * res.trace.t.shape[0] / d.telemetry_decimation
     assert al.matched == al.frames, f"first mismatch at tick {al.first_mismatch_tick}: {al}"
+
+
+def test_the_step_grows_no_longer_than_measured(pil_and_sil) -> None:
+    """While the 8000-cycle budget is missed (the xfail above), a change that lengthens the
+    honest step still fails the build: at most STEP_GROWTH_ALLOWED over the step measured
+    when the estimator moved into it."""
+    res = pil_and_sil["res"]
+    s = timing_summary(res.harness, res.design.control_rate_hz)["step_cycles"]
+    ceiling = STEP_MEASURED_CYCLES * (1.0 + STEP_GROWTH_ALLOWED)
+    assert s["max"] <= ceiling, (
+        f"exo_app_tick's longest step is {s['max']} cycles, over {ceiling:.0f} "
+        f"({STEP_MEASURED_CYCLES} measured + {100 * STEP_GROWTH_ALLOWED:g} %)"
+    )

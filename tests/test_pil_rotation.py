@@ -1,5 +1,6 @@
 """The AVR build in simavr (PIL) across period switches: same results as SIL, and no step
-over the cycle budget.
+over the cycle budget (the budget is not met with the estimator inside the step: see
+tests/test_pil_firmware.py).
 
 Design: the firmware's two-period fixture (all 8 ESAs, then 5 of them, the design of
 tests/test_sil_switch_slew.py without its slew limit) with dwells of 0.05 s, so that 0.3 s
@@ -10,9 +11,10 @@ safe state), and a fault would end the comparison early.
 
 Until the firmware kept a second gain buffer, the idle time after a switch copied the new
 table whole (~22 000 cycles): the next step started ~4 800 cycles late, ran the estimator
-itself (10 842 cycles) and still held the estimate when the next sampling sequence was
-due; the firmware latched the overrun fault, went safe, and PIL and SIL parted (on 0.5 s
-dwells: 50 of 69 frames equal, the first mismatch 4 ticks after the switch).
+(then compiled C in the idle time) itself (10 842 cycles) and still held the estimate when
+the next sampling sequence was due; the firmware latched the overrun fault, went safe, and
+PIL and SIL parted (on 0.5 s dwells: 50 of 69 frames equal, the first mismatch 4 ticks after
+the switch).
 """
 
 from __future__ import annotations
@@ -27,7 +29,12 @@ from firmware.design_io import canonical_hash
 from firmware.testing import fixture_design, write_fixture
 from hil.build import build_sil
 from hil.pil.agreement import find_alignment
-from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary
+from hil.pil.commands import (
+    STEP_BUDGET_CYCLES,
+    STEP_GROWTH_ALLOWED,
+    STEP_MEASURED_CYCLES,
+    timing_summary,
+)
 from hil.pil.run import PilOptions, build_pil_firmware, run_pil
 from hil.sil_lib import SilFirmware
 
@@ -97,10 +104,11 @@ def test_pil_and_sil_agree_bit_for_bit_across_the_switches(pil_rotation) -> None
     assert np.any(u[p0][:, [1, 3, 5]] != 0)
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 6 item 3, open: the honest step (estimate inside) is 10 296 cycles on the rotation "
+    "fixture (tests/test_pil_firmware.py; bench/firmware_cycles.py)"))
 def test_no_step_of_a_rotation_design_exceeds_the_cycle_budget(pil_rotation) -> None:
-    """DESIGN.md / issue 6: every control step <= 8000 cycles, the switches' steps included:
-    the next period's gains are copied into the second buffer a row per idle time during the
-    dwell, so the switch costs the step nothing and the estimator stays in the idle time."""
+    """DESIGN.md / issue 6: every control step <= 8000 cycles, the switches' steps included."""
     res = pil_rotation["res"]
     tm = timing_summary(res.harness, res.design.control_rate_hz)
     s = tm["step_cycles"]
@@ -109,8 +117,29 @@ def test_no_step_of_a_rotation_design_exceeds_the_cycle_budget(pil_rotation) -> 
         f"exo_app_tick takes {s['min']}/{s['median']}/{s['max']} cycles (min/median/max), "
         f"budget {STEP_BUDGET_CYCLES}; the longest step: {tm['max_step_profile'][:6]}"
     )
-    names = {p["function"] for p in tm["max_step_profile"]}
-    assert not any(n.startswith("exo_app_estimate") for n in names), tm["max_step_profile"]
+
+
+def test_a_switch_costs_the_step_no_gain_copy_and_the_step_holds_the_estimate(
+        pil_rotation) -> None:
+    """The next period's gains are copied into the second buffer a row per idle time during
+    the dwell, so the switch costs the step nothing; the estimator runs in every step
+    (hal_estimate), the switches' included, and no step runs past its period."""
+    res = pil_rotation["res"]
+    names = {p["function"] for p in res.harness["max_step_profile"]}
+    assert "hal_estimate" in names and "hal_gain_rows" in names, names
     assert not any(n.startswith(("exo_gains_", "exo_control_load")) for n in names), names
     period = res.harness["f_cpu"] / res.design.control_rate_hz
     assert res.harness["step"]["max"] < period
+
+
+def test_the_step_grows_no_longer_than_measured(pil_rotation) -> None:
+    """While the 8000-cycle budget is missed (the xfail above), a change that lengthens the
+    honest step still fails the build: at most STEP_GROWTH_ALLOWED over the step measured
+    when the estimator moved into it."""
+    res = pil_rotation["res"]
+    s = timing_summary(res.harness, res.design.control_rate_hz)["step_cycles"]
+    ceiling = STEP_MEASURED_CYCLES * (1.0 + STEP_GROWTH_ALLOWED)
+    assert s["max"] <= ceiling, (
+        f"exo_app_tick's longest step is {s['max']} cycles, over {ceiling:.0f} "
+        f"({STEP_MEASURED_CYCLES} measured + {100 * STEP_GROWTH_ALLOWED:g} %)"
+    )

@@ -31,13 +31,14 @@ static uint8_t tel_raw[EXO_PROTO_HEADER_LEN + EXO_TELEMETRY_LEN + EXO_PROTO_CRC_
 static uint8_t tel_pending;
 
 /* The sensor counts of the sequence in progress, stored by the back end's interrupt
- * (exo_sensor_sample_isr, hal.h); the estimator runs on them in the main context
- * (exo_app_estimate): run from the ADC interrupt it cost ~450 cycles a sensor, most of it
- * saving registers around the calls. */
+ * (exo_sensor_sample_isr, hal.h); the step runs the estimator on them (estimate): run from
+ * the ADC interrupt it cost ~450 cycles a sensor, most of it saving registers around the
+ * calls. */
 volatile uint16_t exo_sensor_counts[EXO_NMASS];
 volatile uint8_t exo_sensors_pending;
 
 static void enter_fault(uint16_t bit, uint16_t detail);
+static void estimate(void);
 
 /* Commands whose frame exo_app_poll checked (COBS, CRC, version, length) in idle time, in
  * arrival order, for the next tick to act on: checked inside the step, one frame cost it
@@ -161,9 +162,9 @@ static void send_fault_events(void) {
 
 /* The telemetry frame of the tick that asked for it (tel_pending), built by
  * exo_app_background before anything else: nothing it reports changes between the end of
- * the tick and then (commands act in the tick, the estimator runs later in the idle time,
- * the ADC interrupt only stores counts, the gain load comes after it), and in the step the
- * copy of x_hat and u alone cost ~450 cycles. */
+ * the tick and then (commands act in the tick, the estimator runs in the next one, the ADC
+ * interrupt only stores counts, the gain load comes after it), and in the step the copy of
+ * x_hat and u alone cost ~450 cycles. */
 static void snapshot_telemetry(void) {
     put_header(tel_raw, EXO_FRAME_TELEMETRY);
     uint8_t *p = &tel_raw[EXO_PROTO_HEADER_LEN];
@@ -504,7 +505,7 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     if (!hal_sensors_wait()) {
         exo_sensor_predict_all(&exo_app.ctl);
     } else {
-        exo_app_estimate(); /* SIL, or a main loop that had no idle time since the samples */
+        estimate();
     }
 #if defined(EXO_NUMBER_FORMAT_FLOAT)
     exo_app.gain_period = exo_app.rot.period;
@@ -516,10 +517,10 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     const uint8_t k_loaded = exo_app.ctl.k->k_loaded; /* set by the boot's load_gains */
     exo_app.gain_period = k_loaded ? (uint8_t)(k_loaded - 1u) : exo_app.rot.period;
 #endif
-    const uint8_t n_bad = exo_app.ctl.n_bad; /* sensors of this tick outside the window */
+    const uint8_t n_bad = exo_app.ctl.e.n_bad; /* sensors of this tick outside the window */
     exo_app.sensors_ok = (uint8_t)(n_bad == 0);
     if (n_bad) {
-        enter_fault(EXO_FAULT_SENSOR_RANGE, exo_app.ctl.first_bad);
+        enter_fault(EXO_FAULT_SENSOR_RANGE, exo_app.ctl.e.first_bad);
     }
     if (exo_app.running) {
         /* u = -K x only while running: stopped, u is 0 whatever it computes, and the ~6 800
@@ -553,18 +554,15 @@ void exo_app_tick(uint8_t ticks_elapsed) {
             exo_app.safe = 0;
             hal_enable_write(1);
         }
-        /* unrolled, constant indices: as a loop it cost ~15 cycles a channel more */
-        static uint16_t duty[EXO_NU];
-        uint16_t reverse = 0;
+        /* unrolled, constant channels: as a loop it cost ~15 cycles a channel more; each
+         * duty goes to its bridge as it is converted (hal_pwm_set, inline) */
         const uint16_t gain = exo_app.ctl.duty_gain;
         const uint32_t offset = exo_app.ctl.duty_offset;
 #define EXO_DUTY_OF(r) \
     do { \
         uint8_t rev; \
-        duty[r] = exo_duty_saturated(gain, offset, exo_app.ctl.u[r], &rev); \
-        if (rev) { \
-            reverse |= 1u << (r); \
-        } \
+        const uint16_t duty = exo_duty_saturated(gain, offset, exo_app.ctl.u[r], &rev); \
+        hal_pwm_set(r, duty, rev); \
     } while (0)
         EXO_DUTY_OF(0);
 #if EXO_NU > 1
@@ -595,7 +593,6 @@ void exo_app_tick(uint8_t ticks_elapsed) {
 #error "more ESAs than the unrolled duty conversion knows"
 #endif
 #undef EXO_DUTY_OF
-        hal_pwm_write_all(duty, reverse);
 #if EXO_SWITCH_SLEW > 0
         exo_app.gain_applied = (uint8_t)(exo_app.gain_period + 1u);
 #endif
@@ -621,14 +618,13 @@ void exo_app_tick(uint8_t ticks_elapsed) {
     hal_sensors_release();
 }
 
-void exo_app_estimate(void) {
+/* Inside the step, once the sequence is complete (hal_sensors_wait): the estimate, u = -K x
+ * and the outputs are one measured step.  The next sequence starts after this step
+ * (hal_sensors_release): the counts do not change under it. */
+static void estimate(void) {
     if (!exo_sensors_pending) {
         return;
     }
-    /* the next sequence starts after the next tick, which comes after this: the counts do
-     * not change under the loop */
     exo_sensors_pending = 0;
-    for (uint8_t i = 0; i < EXO_NMASS; i++) {
-        exo_sensor_sample_inline(&exo_app.ctl, i, exo_sensor_counts[i]);
-    }
+    exo_estimate(&exo_app.ctl, exo_sensor_counts);
 }

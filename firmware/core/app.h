@@ -54,11 +54,12 @@ extern exo_app_t exo_app;
 /* Boot: verify the tables' CRC, latch a watchdog-reset fault, send the info frame. */
 void exo_app_boot(uint8_t reset_cause);
 /* One control tick.  ticks_elapsed > 1 means ticks were missed: an overrun fault.  Acts on
- * the commands exo_app_poll checked, ends with the outputs written and, every
- * `decimation` ticks, the telemetry frame marked due. */
+ * the commands exo_app_poll checked, runs the estimator on the sensor sequence that ended
+ * before it, u = -K x, ends with the outputs written and, every `decimation` ticks, the
+ * telemetry frame marked due. */
 void exo_app_tick(uint8_t ticks_elapsed);
 /* Work that may wait for the idle time after a tick; call it after exo_app_tick, before
- * anything changes the state the tick left (the estimator, the next tick): the due
+ * anything changes the state the tick left (the next tick): the due
  * telemetry frame (built from that state, CRC, COBS, queued), the gain table of a period the
  * tick switched to, the replies to this tick's commands (acted on in the tick), then the
  * fault_event frames of faults that latched (the drive is already safe). */
@@ -67,10 +68,6 @@ void exo_app_background(void);
  * CRC, version, length), so that the tick only acts on them.  The back end calls it while it
  * waits for the tick (AVR main loop) or right before it (SIL). */
 void exo_app_poll(void);
-/* The estimator on the sensor counts of a completed sequence, if one is waiting: the back end
- * calls it in idle time before the tick (AVR main loop), and the tick calls it in case it
- * did not run (SIL, or no idle time since the last sample). */
-void exo_app_estimate(void);
 uint8_t exo_app_flags(void);
 
 #endif /* EXO_CORE_APP_H_ */

@@ -7,12 +7,10 @@ void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T) {
     e->a = hal_flash_u16(&T->est[1]);
     e->b = hal_flash_u16(&T->est[2]);
     e->pos_limit = hal_flash_i16(&T->pos_limit);
-    e->vel_limit = hal_flash_i16(&T->vel_limit);
-}
-
-int16_t exo_count_to_y(uint16_t count, int16_t zero) {
-    /* out-of-window counts can exceed int16 once shifted: they are faults anyway */
-    return exo_clamp16(((int32_t)count << EXO_POS_SHIFT) - zero, INT16_MAX);
+    e->neg_pos_limit = (int16_t)-e->pos_limit;
+    e->adc_lo = hal_flash_u16(&T->adc_min);
+    e->adc_hi = hal_flash_u16(&T->adc_max);
+    e->adc_zero = hal_flash_i16(&T->adc_zero);
 }
 
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
@@ -195,15 +193,27 @@ void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int1
 
 void exo_control_init(exo_control_t *c, const exo_tables_t *T) {
     exo_estimator_load(&c->e, T);
-    c->adc_lo = hal_flash_u16(&T->adc_min);
-    c->adc_hi = hal_flash_u16(&T->adc_max);
-    c->adc_zero = hal_flash_i16(&T->adc_zero);
     c->duty_gain = (uint16_t)hal_flash_i32(&T->duty_gain);
     c->duty_offset = (uint32_t)hal_flash_i32(&T->duty_offset);
 }
 
-void exo_sensor_sample(exo_control_t *c, uint8_t i, uint16_t count) {
-    exo_sensor_sample_inline(c, i, count);
+void exo_estimate_seed(exo_control_t *c, const volatile uint16_t *counts) {
+    exo_estimator_t *e = &c->e;
+    e->n_bad = 0;
+    e->first_bad = 0xFFFFu;
+    for (uint8_t i = 0; i < EXO_NMASS; i++) {
+        const uint16_t count = counts[i];
+        const uint8_t valid = (uint8_t)(count >= e->adc_lo && count <= e->adc_hi);
+        if (!valid && e->n_bad++ == 0) {
+            e->first_bad = i;
+        }
+        /* modulo 2^16: exact for every count inside the window (codegen sized POS_SHIFT so) */
+        c->x[i] = valid ? (int16_t)(uint16_t)((uint16_t)(count << EXO_POS_SHIFT) -
+                                              (uint16_t)e->adc_zero)
+                        : 0;
+        c->x[EXO_NMASS + i] = 0;
+    }
+    c->primed = 1;
 }
 
 void exo_sensor_predict_all(exo_control_t *c) {

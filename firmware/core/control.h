@@ -8,10 +8,8 @@
 
 #include "hal.h"
 
-typedef struct {
-    uint16_t tsv, a, b;     /* unsigned 0.16 mantissas (EXO_EST_Q) */
-    int16_t pos_limit, vel_limit;
-} exo_estimator_t;
+/* The estimator's constants and its range check's result (hal.h: hal_estimate). */
+typedef hal_est_t exo_estimator_t;
 
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
 /* Rows of the SRAM gain buffer: the most ESAs any period drives, rounded up to a pair (the
@@ -69,11 +67,9 @@ typedef struct {
     int16_t x[EXO_NX]; /* x_hat: EXO_NMASS positions, then EXO_NMASS velocities */
     int16_t u[EXO_NU]; /* force per ESA after saturation (0 for inactive ESAs) */
     uint8_t primed;    /* 0 until the first measurement seeded the positions */
-    uint8_t n_bad;     /* sensors of this tick outside the ADC window */
-    uint16_t first_bad; /* the first of them, 0xFFFF if none */
-    exo_estimator_t e; /* constants, loaded from the tables at boot */
-    uint16_t adc_lo, adc_hi;
-    int16_t adc_zero;
+    /* constants (from the tables at boot, with the ADC window), and the sensors of this
+     * tick outside the window: e.n_bad, the first of them e.first_bad (0xFFFF if none) */
+    exo_estimator_t e;
     uint16_t duty_gain;   /* the force -> duty map, from flash at init (exo_duty_inline) */
     uint32_t duty_offset;
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
@@ -86,9 +82,6 @@ void exo_estimator_load(exo_estimator_t *e, const exo_tables_t *T);
 /* One sensor's alpha-beta update; y in position LSB. valid = 0 predicts only. */
 void exo_estimator_update(const exo_estimator_t *e, int16_t *x, int16_t *v, int16_t y,
                           uint8_t valid);
-
-/* ADC count -> position LSB relative to the calibrated zero. */
-int16_t exo_count_to_y(uint16_t count, int16_t zero);
 
 #if defined(__GNUC__)
 #define EXO_ALWAYS_INLINE inline __attribute__((always_inline))
@@ -107,14 +100,8 @@ static EXO_ALWAYS_INLINE int16_t exo_sat_add16(int16_t a, int16_t b, int16_t lim
     return s > lim ? lim : (s < -lim ? (int16_t)-lim : s);
 }
 
-static EXO_ALWAYS_INLINE int16_t exo_clamp16(int32_t v, int16_t lim) {
-    return v > lim ? lim : (v < -lim ? (int16_t)-lim : (int16_t)v);
-}
-
-/* The bodies of exo_estimator_update and exo_sensor_sample, inline so that the back end's
- * interrupt handler (through app.c's exo_sensor_sample_isr) runs them on the one static
- * exo_control_t with direct addressing: as calls on a pointer they spent more on saving
- * registers and computing addresses than on the arithmetic (~400 cycles a sensor). */
+/* One sensor's update in C, the semantics of hal_estimate's: for the ticks that have no
+ * samples (exo_sensor_predict_all) and the tests. */
 static EXO_ALWAYS_INLINE void exo_estimator_update_inline(const exo_estimator_t *e, int16_t *x,
                                                int16_t *v, int16_t y, uint8_t valid) {
     /* hal_mul_q16 = round(a * b / 2^16) with b < 2^16 fits int16; the sums saturate. */
@@ -127,45 +114,26 @@ static EXO_ALWAYS_INLINE void exo_estimator_update_inline(const exo_estimator_t 
      * happens with a sensor fault */
     int16_t r = exo_sat_add16(y, (int16_t)-p, INT16_MAX);
     *x = exo_sat_add16(p, hal_mul_q16(r, e->a), e->pos_limit);
-    *v = exo_sat_add16(*v, hal_mul_q16(r, e->b), e->vel_limit);
-}
-
-static EXO_ALWAYS_INLINE void exo_sensor_sample_inline(exo_control_t *c, uint8_t i,
-                                                      uint16_t count) {
-    if (i >= EXO_NMASS) {
-        return;
-    }
-    if (i == 0) {
-        c->n_bad = 0;
-        c->first_bad = 0xFFFFu;
-    }
-    uint8_t valid = (uint8_t)(count >= c->adc_lo && count <= c->adc_hi);
-    if (!valid && c->n_bad++ == 0) {
-        c->first_bad = i;
-    }
-    /* modulo 2^16: exact for every count inside the window (codegen sized POS_SHIFT so),
-     * and y is not used for the others */
-    int16_t y = (int16_t)(uint16_t)((uint16_t)(count << EXO_POS_SHIFT) - (uint16_t)c->adc_zero);
-    if (!c->primed) {
-        c->x[i] = valid ? y : 0;
-        c->x[EXO_NMASS + i] = 0;
-    } else {
-        exo_estimator_update_inline(&c->e, &c->x[i], &c->x[EXO_NMASS + i], y, valid);
-    }
-    if (i == EXO_NMASS - 1u) {
-        c->primed = 1;
-    }
+    *v = exo_sat_add16(*v, hal_mul_q16(r, e->b), INT16_MAX); /* the velocity clamp (hal.h) */
 }
 
 /* Load the estimator constants and the ADC calibration (at boot, after the CRC check). */
 void exo_control_init(exo_control_t *c, const exo_tables_t *T);
 
-/* Sensor i's count of this tick, for i = 0 .. EXO_NMASS-1 in order: range check, then the
- * alpha-beta update (an out-of-window sensor is predicted, not corrected; the first tick
- * seeds x_hat = y).  The back end calls it as each sample arrives: on the AVR from the ADC
- * interrupt, in the idle end of the previous period, so the estimate is ready at the tick;
- * in SIL at the tick, before exo_app_tick. */
-void exo_sensor_sample(exo_control_t *c, uint8_t i, uint16_t count);
+/* The first tick's estimate: x_hat = y (velocities 0, an out-of-window sensor 0), the
+ * range check in e.n_bad and e.first_bad as hal_estimate leaves it. */
+void exo_estimate_seed(exo_control_t *c, const volatile uint16_t *counts);
+
+/* This tick's estimate from the counts of the complete sequence (sensor order): seeded on
+ * the first tick, hal_estimate (an out-of-window sensor is predicted, not corrected) on
+ * every later one.  Inline: a call for the test cost the step ~40 cycles. */
+static EXO_ALWAYS_INLINE void exo_estimate(exo_control_t *c, const volatile uint16_t *counts) {
+    if (c->primed) {
+        hal_estimate(&c->e, c->x, counts);
+    } else {
+        exo_estimate_seed(c, counts);
+    }
+}
 /* No samples this tick (an overrun skipped the sequence): predict every sensor. */
 void exo_sensor_predict_all(exo_control_t *c);
 

@@ -29,12 +29,12 @@ void hal_start(void);
 
 /* Position sensors.  The back end samples every sensor on its own, timed by the hardware so
  * that the sampling instants do not move with the main loop, and hands each 10-bit count to
- * the core's exo_sensor_sample_isr (below) in sensor order, which only stores it; the core
- * runs the estimator on a complete sequence in exo_app_estimate.  AVR: the samples come from
- * the ADC interrupt in the idle end of the previous period and the main loop estimates them
- * while it waits for the tick, so that the estimate is ready at the tick; SIL: at the tick.  hal_sensors_wait returns once this tick's sensors are all in (0: the sequence
- * was skipped because the previous step still held the estimate, an overrun);
- * hal_sensors_release says the tick is done with the estimate. */
+ * the core's exo_sensor_sample_isr (below) in sensor order, which only stores it; the
+ * control step runs the estimator on the complete sequence (AVR: the samples come from the
+ * ADC interrupt in the idle end of the previous period; SIL: right before the tick).
+ * hal_sensors_wait returns once this tick's sensors are all in (0: the sequence was skipped
+ * because the previous step still held the estimate, an overrun); hal_sensors_release says
+ * the tick is done with the estimate. */
 uint8_t hal_sensors_wait(void);
 void hal_sensors_release(void);
 /* Provided by the core (state in core/app.c), called by the back end.  Inline: called from
@@ -51,12 +51,41 @@ static inline void exo_sensor_sample_isr(uint8_t sensor, uint16_t count) {
     }
 }
 
+/* The alpha-beta estimator's constants (the core loads them at boot, exo_estimator_load) and
+ * the range check's result of the last hal_estimate.  The velocity's clamp is INT16_MAX, the
+ * limit the quantiser gives every design (codegen refuses another one): so the AVR
+ * assembly clamps it with the overflow test alone, and has no register left for a limit
+ * anyway. */
+typedef struct {
+    uint16_t tsv, a, b;         /* unsigned 0.16 mantissas (EXO_EST_Q) */
+    int16_t pos_limit;
+    int16_t neg_pos_limit;      /* -pos_limit */
+    uint16_t adc_lo, adc_hi;    /* the window of valid counts */
+    int16_t adc_zero;           /* y = count * 2^EXO_POS_SHIFT - adc_zero, modulo 2^16 */
+    uint8_t n_bad;              /* sensors of the last sequence outside the window */
+    uint16_t first_bad;         /* the first of them, 0xFFFF if none */
+} hal_est_t;
+
+/* One tick of every sensor's estimate, x = EXO_NMASS positions then EXO_NMASS velocities,
+ * from the counts of the sequence, for an estimate that was seeded (the core seeds it on the
+ * first tick).  Per sensor i: the range check of counts[i] against [adc_lo, adc_hi] (an
+ * out-of-window sensor is counted in n_bad, the first one in first_bad, and only predicted),
+ * y = counts[i] * 2^EXO_POS_SHIFT - adc_zero (modulo 2^16), then
+ *   p = sat(x + mul_q16(v, tsv), pos_limit)     (predict)
+ *   r = sat(y - p, INT16_MAX)                    (innovation)
+ *   x = sat(p + mul_q16(r, a), pos_limit),  v = sat(v + mul_q16(r, b), INT16_MAX)
+ * with mul_q16(s, k) = floor((s * k + 2^15) / 2^16) and sat(a + b, lim) the sum clamped to
+ * [-lim, lim], +-lim with the sign of a if it overflows int16.  In the back end because it is
+ * the step's largest cost after the gain product: assembly on the AVR (compiled C spent
+ * ~280 cycles a sensor), the portable reference in SIL, the same bits. */
+void hal_estimate(hal_est_t *e, int16_t *x, const volatile uint16_t *counts);
+
 /* H-bridges: duty 0..EXO_PWM_TOP, reverse = direction pin level, and the common enable. */
 void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse);
-/* Every bridge at once, the control step's update: duty[i] (0..EXO_PWM_TOP, which the
- * caller guarantees: the AVR back end writes it unchecked, 8 compares fewer in the step)
- * for channel i, bit i of reverse its direction pin. */
-void hal_pwm_write_all(const uint16_t *duty, uint16_t reverse);
+/* The control step's update of one bridge: static inline in the back end's hal_pwm.h,
+ * channel a constant, duty 0..EXO_PWM_TOP (which the caller guarantees: the AVR back end
+ * writes it unchecked).
+ *   static inline void hal_pwm_set(uint8_t channel, uint16_t duty, uint8_t reverse); */
 void hal_enable_write(uint8_t on);
 /* The safe state: every duty 0, every direction low, enable low. */
 void hal_outputs_off(void);
@@ -84,5 +113,6 @@ void hal_can_poll(void);
  * RAM copy in SIL so that the harness can corrupt it. */
 const exo_tables_t *hal_tables(void);
 #include "hal_flash.h"
+#include "hal_pwm.h"
 
 #endif /* HAL_H_ */

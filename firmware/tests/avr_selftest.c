@@ -1,6 +1,7 @@
 /* Bit-exactness of the core's arithmetic on the real AVR core (run in simavr): the assembly
  * dot products (flash, and the gain product's SRAM kernel), the rounding shifts and
- * clamps, the estimator and the gain product, against expected values computed in Python
+ * clamps, the estimator (one sensor in C, and every sensor in the back end's assembly,
+ * hal_estimate) and the gain product, against expected values computed in Python
  * with the same integer semantics (tests/test_firmware_avr_arith.py writes
  * avr_selftest_cases.h).  Prints one line on USART0, "selftest ok N" or the first mismatch,
  * then stops the simulation. */
@@ -113,6 +114,48 @@ int main(void) {
         exo_estimator_update(&e, &x, &v, c[2], (uint8_t)c[3]);
         if (x != c[4] || v != c[5]) {
             fail(x != c[4] ? "est_x" : "est_v", i, x != c[4] ? x : v, x != c[4] ? c[4] : c[5]);
+            bad = 1;
+        }
+    }
+    /* hal_estimate, the assembly of every sensor, on the constants, states and counts of
+     * each case */
+    static hal_est_t est16;
+    static int16_t est16_io[2 * EXO_NMASS];
+    static uint16_t est16_counts[EXO_NMASS];
+    for (int i = 0; i < N_EST16 && !bad; i++, n++) {
+        uint16_t k[7];
+        for (int j = 0; j < 7; j++) {
+            k[j] = pgm_read_word(&est16_k[i][j]);
+        }
+        est16.tsv = k[0];
+        est16.a = k[1];
+        est16.b = k[2];
+        est16.pos_limit = (int16_t)k[3];
+        est16.neg_pos_limit = (int16_t)-est16.pos_limit;
+        est16.adc_lo = k[4];
+        est16.adc_hi = k[5];
+        est16.adc_zero = (int16_t)k[6];
+        est16.n_bad = 0xA5; /* whatever the last tick left */
+        est16.first_bad = 0x5A5A;
+        for (int j = 0; j < (int)(2 * EXO_NMASS); j++) {
+            est16_io[j] = (int16_t)pgm_read_word(&est16_x[i][j]);
+        }
+        for (int j = 0; j < (int)EXO_NMASS; j++) {
+            est16_counts[j] = pgm_read_word(&est16_c[i][j]);
+        }
+        hal_estimate(&est16, est16_io, est16_counts);
+        for (int j = 0; j < (int)(2 * EXO_NMASS) && !bad; j++) {
+            const int16_t want = (int16_t)pgm_read_word(&est16_want[i][j]);
+            if (est16_io[j] != want) {
+                fail("est16", i * 64 + j, est16_io[j], want);
+                bad = 1;
+            }
+        }
+        if (!bad && (est16.n_bad != pgm_read_word(&est16_bad[i][0]) ||
+                     est16.first_bad != pgm_read_word(&est16_bad[i][1]))) {
+            fail("est16_bad", i, est16.n_bad * 65536L + est16.first_bad,
+                 (long)pgm_read_word(&est16_bad[i][0]) * 65536L +
+                     pgm_read_word(&est16_bad[i][1]));
             bad = 1;
         }
     }

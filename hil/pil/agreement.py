@@ -226,7 +226,10 @@ class Alignment:
 
     ``offset``: substeps from t_k to the boundary whose codes the step used (negative: the
     past; None: the harness's per-step provenance); ``report_lag``: ticks between the step
-    a telemetry frame describes and the tick it arrived in.  ``matched`` of ``frames``
+    the first telemetry frame describes and the tick it arrived in (the later frames are
+    placed by the firmware's tick counter in them: how long a frame takes to arrive varies
+    with the step, which holds the transmitter, and with the idle time that frames it).
+    ``matched`` of ``frames``
     telemetry frames had x_hat and u equal, bit for bit, to the SIL firmware's fed the same
     codes.
     """
@@ -273,8 +276,11 @@ def find_alignment(design: SilDesign, make_firmware: Any, pil: PilTrace) -> Alig
     the pair under which most telemetry frames agree exactly."""
     assert pil.sub_codes is not None
     N = pil.sub_codes.shape[1]
-    ticks, xh_pil = pil.telemetry("x_hat")
+    recv, xh_pil = pil.telemetry("x_hat")
     _, u_pil = pil.telemetry("u")
+    _, fw_tick = pil.telemetry("tick")
+    # each frame at the tick it would have arrived in with the first frame's delay
+    ticks = fw_tick.astype(np.int64) - int(fw_tick[0]) + int(recv[0]) if len(recv) else recv
     n = pil.x.shape[0]
     best: Alignment | None = None
     offsets: list[int | None] = [None] if pil.provenance is not None else []

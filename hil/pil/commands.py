@@ -24,9 +24,16 @@ import numpy as np
 
 from designer.exceptions import ExoUserError
 
-__all__ = ["STEP_BUDGET_CYCLES", "register", "timing_summary"]
+__all__ = ["STEP_BUDGET_CYCLES", "STEP_GROWTH_ALLOWED", "STEP_MEASURED_CYCLES", "register",
+           "timing_summary"]
 
 STEP_BUDGET_CYCLES = 8000  # 0.5 ms at 16 MHz: 25 % of a 500 Hz period (DESIGN.md budgets)
+# The budget is not met with the estimator inside the step (issue 6): measured 2026-12-13,
+# the longest step of the 8-ESA default design is 10 283 cycles and of the rotation fixture
+# 10 296 (kernel 6 763-6 859, estimate 2 469).  Until the budget holds, the tests fail a
+# change that makes the step longer than this by more than STEP_GROWTH_ALLOWED.
+STEP_MEASURED_CYCLES = 10_296
+STEP_GROWTH_ALLOWED = 0.01
 
 
 def register(subparsers: Any) -> None:

@@ -1,11 +1,11 @@
 /* AVR back end of the HAL for the ATmega2560 at 16 MHz (Arduino Mega 2560).
  *
  * Timer1 CTC: the control tick (compare A).  Compare B fires ADC_LEAD counts earlier and
- *   starts the sensor sequence, so that the conversions and the estimator run in the idle
- *   end of the previous period and the estimate is ready when the tick comes.
+ *   starts the sensor sequence, so that the conversions run in the idle end of the previous
+ *   period and the counts are all in when the tick comes.
  * ADC: one conversion per sensor at 500 kHz (prescaler 32, 13 ADC clocks = 26 us); the ADC
  *   ISR passes each count to the core (exo_sensor_sample_isr, which stores it for the
- *   estimator that the main loop runs) and then starts the next conversion, so the ISR never
+ *   estimator that the step runs) and then starts the next conversion, so the ISR never
  *   re-enters; it runs with interrupts enabled (ISR_NOBLOCK) so that the UART keeps its
  *   latency.  16 sensors take ~0.5 ms.
  * Timers 3/4/5: fast PWM, TOP in ICRn (EXO_PWM_TOP), prescaler 1; a channel at duty 0 has its
@@ -30,22 +30,12 @@
 #error "control rate too low for Timer1 at /8"
 #endif
 /* How long before the tick the sensor sequence starts, in Timer1 counts (F_CPU/8).  Per
- * sensor: one conversion (13 ADC clocks of 32 cycles), the ADC ISR storing the count (~100
- * cycles measured) with the UART interrupts that may nest in it, and the core's estimator
- * for that sensor, run by the main loop after the last sample (~280 cycles measured).
- * The long lead covers all of that with room for the idle-time framing of the previous
- * telemetry, so the step never waits for the sensors; it is used when the step (estimated
- * from the most ESAs any period drives, ~1 000 cycles an active ESA measured) still fits
- * the rest of the period, else the short lead: then the estimator may run at the start of
- * the step. */
-#define LEAD_LONG ((EXO_NMASS * (13u * 32u + 700u)) / 8u)
-#define LEAD_SHORT ((EXO_NMASS * (13u * 32u + 400u)) / 8u)
-#define STEP_CYCLES_ESTIMATE (3000ul + 1000ul * EXO_MAX_ACTIVE)
-#if LEAD_LONG * 8ul + STEP_CYCLES_ESTIMATE + 2000ul <= (EXO_TIMER1_OCR + 1ul) * 8ul
-#define ADC_LEAD LEAD_LONG
-#else
-#define ADC_LEAD LEAD_SHORT
-#endif
+ * sensor: one conversion (13 ADC clocks of 32 cycles) and the ADC ISR storing the count
+ * (~100 cycles measured) with the UART interrupts that may nest in it, 400 cycles for the
+ * two, so that the sequence is complete at the tick and the step, which runs the estimator
+ * on it, never waits for it; no longer than that, so that the samples are as fresh as the
+ * sequence allows. */
+#define ADC_LEAD ((EXO_NMASS * (13u * 32u + 400u)) / 8u)
 #if ADC_LEAD + 500u > (EXO_TIMER1_OCR)
 #error "the 16-sensor sequence (~0.8 ms) leaves no time for the step at this control rate"
 #endif
@@ -65,8 +55,8 @@ static uint8_t rx_buf[RX_SIZE];
 static volatile uint8_t rx_head, rx_tail;
 static volatile uint8_t rx_overflow;
 
-/* The pin map (exo_design.h); hal_pwm_write_all indexes it with constants, so that every
- * register address folds into the code. */
+/* The pin map (exo_design.h), for the set-up and hal_pwm_write (the step's hal_pwm_set,
+ * hal_pwm.h, reads it with constant indices instead). */
 static const uint8_t pwm_timer[EXO_NU] = EXO_PWM_TIMERS;
 static const char pwm_chan[EXO_NU] = EXO_PWM_CHANNELS;
 static const char dir_port_name[EXO_NU] = EXO_DIR_PORTS;
@@ -77,23 +67,6 @@ static volatile uint8_t *tccra[EXO_NU];
 static uint8_t com_bit[EXO_NU];
 static volatile uint8_t *dir_port[EXO_NU];
 static uint8_t dir_mask[EXO_NU];
-
-/* Inline: with a constant port (hal_pwm_write_all) the switch folds to the address. */
-static inline __attribute__((always_inline)) volatile uint8_t *port_of(char port) {
-    switch (port) {
-    case 'A': return &PORTA;
-    case 'B': return &PORTB;
-    case 'C': return &PORTC;
-    case 'D': return &PORTD;
-    case 'E': return &PORTE;
-    case 'F': return &PORTF;
-    case 'G': return &PORTG;
-    case 'H': return &PORTH;
-    case 'J': return &PORTJ;
-    case 'K': return &PORTK;
-    default: return &PORTL;
-    }
-}
 
 /* DDRx sits one address below PORTx on every port of the ATmega2560. */
 static void make_output(volatile uint8_t *port, uint8_t mask) {
@@ -134,13 +107,13 @@ static void timers_pwm_init(void) {
     static const uint8_t bits[EXO_NU] = EXO_PWM_BITS;
     for (uint8_t i = 0; i < EXO_NU; i++) {
         pwm_channel_init(i, pwm_timer[i], pwm_chan[i]);
-        make_output(port_of(ports[i]), (uint8_t)_BV(bits[i]));
-        dir_port[i] = port_of(dir_port_name[i]);
+        make_output(hal_avr_port(ports[i]), (uint8_t)_BV(bits[i]));
+        dir_port[i] = hal_avr_port(dir_port_name[i]);
         dir_mask[i] = (uint8_t)_BV(dir_bit[i]);
         make_output(dir_port[i], dir_mask[i]);
     }
 #if defined(EXO_HAS_ENABLE)
-    make_output(port_of(EXO_ENABLE_PORT), (uint8_t)_BV(EXO_ENABLE_BIT));
+    make_output(hal_avr_port(EXO_ENABLE_PORT), (uint8_t)_BV(EXO_ENABLE_BIT));
 #endif
 }
 
@@ -266,73 +239,9 @@ void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
     }
 }
 
-static inline __attribute__((always_inline)) volatile uint16_t *ocr_of(uint8_t timer, char ch) {
-    if (timer == 3u) {
-        return ch == 'A' ? &OCR3A : (ch == 'B' ? &OCR3B : &OCR3C);
-    }
-    if (timer == 4u) {
-        return ch == 'A' ? &OCR4A : (ch == 'B' ? &OCR4B : &OCR4C);
-    }
-    return ch == 'A' ? &OCR5A : (ch == 'B' ? &OCR5B : &OCR5C);
-}
-
-/* hal_pwm_write for channel i, a constant: direct register accesses (SBI/CBI on the low
- * ports) instead of the tables' pointers, ~20 cycles a channel instead of ~70. */
-static inline __attribute__((always_inline)) void pwm_write_const(uint8_t i, uint16_t duty,
-                                                                   uint8_t reverse) {
-    volatile uint8_t *dp = port_of(dir_port_name[i]);
-    const uint8_t dm = (uint8_t)_BV(dir_bit[i]);
-    volatile uint16_t *o = ocr_of(pwm_timer[i], pwm_chan[i]);
-    volatile uint8_t *tc = pwm_timer[i] == 3u ? &TCCR3A : (pwm_timer[i] == 4u ? &TCCR4A : &TCCR5A);
-    const uint8_t com = (uint8_t)_BV(7 - 2 * (pwm_chan[i] - 'A'));
-    if (reverse) {
-        *dp |= dm;
-    } else {
-        *dp &= (uint8_t)~dm;
-    }
-    if (duty == 0) {
-        *tc &= (uint8_t)~com;
-        *o = 0;
-    } else {
-        *o = duty; /* <= EXO_PWM_TOP: hal_pwm_write_all's contract */
-        *tc |= com;
-    }
-}
-
-#if EXO_NU > 9
-#error "more bridges than the Mega's nine 16-bit PWM outputs"
-#endif
-void hal_pwm_write_all(const uint16_t *duty, uint16_t reverse) {
-    pwm_write_const(0, duty[0], (uint8_t)((reverse & 1u) != 0));
-#if EXO_NU > 1
-    pwm_write_const(1, duty[1], (uint8_t)((reverse & (1u << 1)) != 0));
-#endif
-#if EXO_NU > 2
-    pwm_write_const(2, duty[2], (uint8_t)((reverse & (1u << 2)) != 0));
-#endif
-#if EXO_NU > 3
-    pwm_write_const(3, duty[3], (uint8_t)((reverse & (1u << 3)) != 0));
-#endif
-#if EXO_NU > 4
-    pwm_write_const(4, duty[4], (uint8_t)((reverse & (1u << 4)) != 0));
-#endif
-#if EXO_NU > 5
-    pwm_write_const(5, duty[5], (uint8_t)((reverse & (1u << 5)) != 0));
-#endif
-#if EXO_NU > 6
-    pwm_write_const(6, duty[6], (uint8_t)((reverse & (1u << 6)) != 0));
-#endif
-#if EXO_NU > 7
-    pwm_write_const(7, duty[7], (uint8_t)((reverse & (1u << 7)) != 0));
-#endif
-#if EXO_NU > 8
-    pwm_write_const(8, duty[8], (uint8_t)((reverse & (1u << 8)) != 0));
-#endif
-}
-
 void hal_enable_write(uint8_t on) {
 #if defined(EXO_HAS_ENABLE)
-    volatile uint8_t *p = port_of(EXO_ENABLE_PORT);
+    volatile uint8_t *p = hal_avr_port(EXO_ENABLE_PORT);
     if (on) {
         *p |= (uint8_t)_BV(EXO_ENABLE_BIT);
     } else {

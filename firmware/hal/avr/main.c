@@ -1,6 +1,6 @@
-/* AVR entry point: boot, then one exo_app_tick per Timer1 tick; the idle time frames the
- * telemetry, runs the estimator once the sensors are in, checks the received frames for the
- * next tick, and scans the painted stack. */
+/* AVR entry point: boot, then one exo_app_tick per Timer1 tick (the estimator inside it);
+ * the idle time frames the telemetry, checks the received frames for the next tick, and
+ * scans the painted stack. */
 #include <avr/io.h>
 #include <util/atomic.h>
 
@@ -28,7 +28,6 @@ int main(void) {
     for (;;) {
         uint8_t n;
         while ((n = hal_avr_ticks_pending) == 0) {
-            exo_app_estimate(); /* the sensors sampled since the last tick, if complete */
 #if defined(EXO_CAN)
             hal_can_poll();
 #endif

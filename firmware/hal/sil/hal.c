@@ -34,12 +34,6 @@ void hal_pwm_write(uint8_t channel, uint16_t duty, uint8_t reverse) {
     }
 }
 
-void hal_pwm_write_all(const uint16_t *duty, uint16_t reverse) {
-    for (uint8_t i = 0; i < EXO_NU; i++) {
-        hal_pwm_write(i, duty[i], (uint8_t)((reverse >> i) & 1u));
-    }
-}
-
 void hal_enable_write(uint8_t on) { hal_sil.enable = on ? 1u : 0u; }
 
 void hal_outputs_off(void) {
