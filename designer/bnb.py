@@ -591,15 +591,18 @@ class SelectionSearch:
         # not solved to optimality is not.  The memo's bound matters for leaves a batch
         # solved beside the one that lowered the threshold.
         thr = threshold()
+        # (selection, the best bound on it) for the leaves not settled
         uncertain = [
-            ev.inputs for ev in seen_leaves
+            (ev.inputs, max(ev.lower, memo_lb)) for ev in seen_leaves
             if ev is not inc and ev.lower < thr * (1.0 - 2.0 * REL_TOL)
-            and self.node_lower(ev.inputs, ev.inputs, k)[0] < thr * (1.0 - 2.0 * REL_TOL)
+            and (memo_lb := self.node_lower(ev.inputs, ev.inputs, k)[0])
+            < thr * (1.0 - 2.0 * REL_TOL)
         ]
         if uncertain:
             self.log.append(
-                f"row {k}: no valid lower bound (no usable dual, no converged solve) for "
-                f"{[_esas(S) for S in uncertain]}; the row is not proven"
+                f"row {k}: no bound of their own (no usable dual, no converged solve) for "
+                f"{[_esas(S) for S, _ in uncertain]}, only the memo's "
+                f"(>= {min(lb for _, lb in uncertain):.6g}); the row is not proven"
             )
         if proven and not uncertain:
             # every node left has a bound >= the incumbent (or the cutoff)
@@ -607,7 +610,8 @@ class SelectionSearch:
                 min(cutoff, heap[0][0]) if heap else cutoff)
         else:
             proven = False
-            open_lb = min([h[0] for h in heap] + [0.0 if uncertain else math.inf])
+            # an unsettled leaf still has the bound the memo gives it (e.g. the root's dual)
+            open_lb = min([h[0] for h in heap] + [lb for _, lb in uncertain] + [math.inf])
             lower = min(open_lb, inc.mu) if inc is not None else open_lb
         return RowOutcome(k, inc, lower, proven, self.nodes - n0, self.sdps - s0)
 

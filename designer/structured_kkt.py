@@ -229,7 +229,7 @@ def kron_schur_kktsolver(
     def factor(W: dict[str, Any]) -> Callable[[Any, Any, Any], None]:
         rti = [np.array(r) for r in W["rti"]]
         Vs = [R @ R.T for R in rti]
-        chol = _robust_cholesky(lambda: builder.build(rti, out=buffer))
+        solve_h = _factorise(lambda: builder.build(rti, out=buffer))
 
         def solve(x: Any, y: Any, z: Any) -> None:
             zbuf, xbuf = _view(z), _view(x)
@@ -242,7 +242,7 @@ def kron_schur_kktsolver(
                 Zs.append(Zk)
                 rhs += GkT @ (V @ Zk @ V).reshape(-1, order="F")
                 off += k * k
-            ux = sla.cho_solve(chol, rhs, check_finite=False)
+            ux = solve_h(rhs)
             out = np.empty_like(zv)
             off = 0
             for Gk, R, Zk, k in zip(G_blocks, rti, Zs, sizes, strict=True):
@@ -264,27 +264,26 @@ def _sym_from_lower(v: Array, k: int) -> Array:
     return L + np.tril(M, -1).T
 
 
-def _robust_cholesky(build: Callable[[], Array]) -> tuple[Array, bool]:
-    """Cholesky of H = build() (lower triangle read), factorised in place.
+def _factorise(build: Callable[[], Array]) -> Callable[[Array], Array]:
+    """A solver for H u = r by the Cholesky of H = build() (lower triangle read), in place.
 
     In place because at 128 states H alone is 1.2 GB and a copy of it was a fifth of the
     measured 6 GB peak: H is C-ordered with its lower triangle filled, so H.T is the same
-    memory in LAPACK's order with the triangle as its upper one.  Near the optimum rounding
-    can make H indefinite: then it is rebuilt and shifted by 1e-14..1e-8 of its mean
-    diagonal, an inexact Newton step, which the interior point tolerates; the certificate
-    does not depend on it.  When even that fails, ArithmeticError tells CVXOPT to stop at
-    the last iterate.
+    memory in LAPACK's order with the triangle as its upper one.  When rounding leaves H
+    (cond ~1e12 near the optimum) numerically indefinite, ArithmeticError tells CVXOPT to stop
+    at the current iterate, the best it will reach.  Measured on the singletons of a 16-ESA
+    chain (64 states): shifting H by 1e-14..1e-8 of its mean diagonal to go on (an inexact
+    step) made the dual diverge from that iteration (residual 4e-6 -> 1e+6 by iteration 60,
+    12-14 s, then a 43 s fallback solve); a Bunch-Kaufman LDL' of the indefinite H instead
+    still stalled for 60 iterations (18 s); stopping: 27-35 iterations, 3.3-4.6 s, and the
+    same point the others passed through.  On the 8-ESA chain H never became indefinite.
     """
-    for rel in (0.0, 1e-14, 1e-12, 1e-10, 1e-8):
-        H = build()
-        if rel:
-            d = np.einsum("ii->i", H)
-            d += rel * float(d.mean())
-        try:
-            return sla.cho_factor(H.T, lower=False, overwrite_a=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            continue
-    raise ArithmeticError("Schur complement is not positive definite")
+    H = build()
+    try:
+        chol = sla.cho_factor(H.T, lower=False, overwrite_a=True, check_finite=False)
+    except np.linalg.LinAlgError as exc:
+        raise ArithmeticError("Schur complement is not numerically positive definite") from exc
+    return lambda r: sla.cho_solve(chol, r, check_finite=False)
 
 
 def _view(v: Any) -> Array:

@@ -229,6 +229,30 @@ def test_time_limited_front_has_a_selection_and_a_valid_bound_in_every_row(seed)
         assert 0 < lower <= best_mu * (1 + 1e-12) <= best.mu * (1 + 1e-12)
 
 
+
+def test_leaves_without_a_dual_keep_the_bound_the_memo_gives_them():
+    """A leaf whose SDP left no usable dual (the 64-state singletons) is not proven, but its
+    value is still bounded by the root SDP's dual transfer: the row's lower bound is that,
+    not 0."""
+    n = 8
+    syn = Synthetic(n, 5, mirror=False, additive=True)
+    brute = brute_rows(syn.value, n, "actuator", (1 << n) - 1)
+
+    def no_leaf_duals(I: int, W: int, bound: bool = False) -> Evaluation:
+        ev = syn.evaluate(I, W, bound)
+        if I.bit_count() <= 2:
+            return dataclasses.replace(ev, lower=0.0, z=None)
+        # halved charges still bound (c is smaller), too weakly to prune every leaf
+        return dataclasses.replace(ev, z=None if ev.z is None else 0.5 * ev.z)
+
+    s = SelectionSearch(n, no_leaf_duals, syn.stabilisable, "actuator", deadline=1e9,
+                        clock=lambda: syn.calls)
+    row = {r.k: r for r in s.front()}[2]
+    assert not row.proven and row.best is not None
+    assert any("no bound of their own" in line for line in s.log)
+    assert 0 < row.lower <= brute[2][0] <= row.best.mu
+
+
 @pytest.mark.parametrize("dist", ["actuator", "external"])
 @pytest.mark.parametrize(("seed", "stop"), [(5, 5), (5, 12), (6, 6), (7, 9), (8, 14)])
 def test_time_limited_weighted_bound_covers_the_rows_not_searched(seed, stop, dist):
