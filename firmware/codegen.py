@@ -193,7 +193,11 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "k_shift_8_15": (fmt_name != "float" and len(set(K_shift)) > 1
                          and all(8 <= q < 16 for q in K_shift)),
         "est": [fmt.est_tsv, fmt.est_a, fmt.est_b],
-        "adc_zero": fmt.adc_zero, "adc_min": int(d.adc["valid_min_count"]),
+        # zero * 2^POS_SHIFT modulo 2^16, as int16: the firmware only ever subtracts it
+        # modulo 2^16 from count * 2^POS_SHIFT (hal_estimate), exact for every count in the
+        # window; the true value overflows int16 for a zero high in the ADC's range
+        "adc_zero": (fmt.adc_zero + 0x8000) % 0x10000 - 0x8000,
+        "adc_min": int(d.adc["valid_min_count"]),
         "adc_max": int(d.adc["valid_max_count"]), "pos_limit": fmt.pos_limit,
         "vel_limit": fmt.vel_limit, "spec": spec,
     }

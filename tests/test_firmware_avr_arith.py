@@ -178,12 +178,12 @@ DESIGNS = {
     "wide_shift": ([[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], 1e-3, False),
     "unrolled_shift": ([[1] * 8], 1.0, True),
     "three_esas": ([[0, 0, 0, 0, 1, 0, 1, 1]], 10.0, None),
-    # a narrow ADC window near count 0: POS_SHIFT 9, the estimator's shift as a byte move
-    # (hal_estimate); codegen stores zero * 2^POS_SHIFT as int16, so the zero must be low
+    # a narrow ADC window high in the range: POS_SHIFT 9, the estimator's shift as a byte
+    # move (hal_estimate), and zero * 2^POS_SHIFT = 491 520, stored modulo 2^16
     "narrow_window": ([[1] * 8], 1.0, None),
 }
-NARROW_ADC = {"zero_count": 60.0, "metres_per_count": 4e-5, "valid_min_count": 30,
-              "valid_max_count": 90}
+NARROW_ADC = {"zero_count": 960.0, "metres_per_count": 4e-5, "valid_min_count": 930,
+              "valid_max_count": 990}
 
 
 @pytest.mark.parametrize("variant", sorted(DESIGNS))
