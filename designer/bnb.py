@@ -665,10 +665,14 @@ class SelectionSearch:
             free = sorted(_esas(self.allowed & ~self.required), key=lambda e: (charge[e - 1], e))
             for k in ks:
                 m = k - self.required.bit_count()
-                if m < 0 or m > len(free):
+                if m < 0 or m > len(free) or k < 1:
                     continue
-                S = self.required | sum(1 << (e - 1) for e in free[:m])
-                if self.stabilisable(S):
+                # the m - 1 cheapest and the cheapest further ESA that makes it stabilisable
+                # (an end of a long chain alone is not, numerically)
+                base = self.required | sum(1 << (e - 1) for e in free[:max(m - 1, 0)])
+                tries = [base] if m == 0 else [base | 1 << (e - 1) for e in free[m - 1:]]
+                S = next((T for T in tries if self.stabilisable(T)), None)
+                if S is not None:
                     self.evaluate(S, self.W_of(S))
         except _Deadline:
             return

@@ -174,6 +174,17 @@ def format_pareto(result: ParetoResult) -> str:
     return "\n".join(lines)
 
 
+def _ranges(esas: list[int]) -> str:
+    """{1,3,4,5,9} as "{1,3-5,9}"."""
+    parts: list[str] = []
+    for e in esas:
+        if parts and parts[-1].split("-")[-1] == str(e - 1):
+            parts[-1] = parts[-1].split("-")[0] + f"-{e}"
+        else:
+            parts.append(str(e))
+    return "{" + ",".join(parts) + "}"
+
+
 def plot_pareto(result: ParetoResult, path: str | Path) -> None:
     """PNG of mu against k with each row's selection labelled (matplotlib, Agg backend).
 
@@ -197,12 +208,18 @@ def plot_pareto(result: ParetoResult, path: str | Path) -> None:
         if not r.proven and math.isfinite(r.lower):
             ax.errorbar([r.k], [r.mu], yerr=[[max(r.mu - r.lower, 0.0)], [0.0]], color="C0",
                         capsize=3, lw=1)
-        ax.annotate("{" + ",".join(str(e) for e in r.esas) + "}", (r.k, r.mu),
-                    textcoords="offset points", xytext=(0, 8), ha="center", fontsize=7)
+        # beyond 8 rows horizontal labels overlap (16 ESAs: unreadable): upright, as ranges
+        upright = len(result.rows) > 8
+        ax.annotate(_ranges(r.esas), (r.k, r.mu), textcoords="offset points",
+                    xytext=(0, 8), ha="center", va="bottom", fontsize=7,
+                    rotation=90 if upright else 0)
     ax.set_xlabel("number of ESAs on, k")
     ax.set_ylabel("best certified mu")
-    ax.set_title(f"Exact Pareto front, alpha = {result.alpha:g}, "
-                 f"disturbance {result.disturbance_model}")
+    ax.set_title(("Exact Pareto front" if result.proven else
+                  "Pareto front (hollow: open row, bar down to its lower bound)")
+                 + f", alpha = {result.alpha:g}, disturbance {result.disturbance_model}",
+                 fontsize=9 if not result.proven else None)
+    ax.margins(y=0.25 if len(result.rows) > 8 else 0.1)
     ax.set_xticks(range(1, max([r.k for r in result.rows], default=1) + 1))
     ax.grid(alpha=0.3)
     fig.tight_layout()
