@@ -76,7 +76,7 @@ import heapq
 import itertools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -106,7 +106,9 @@ __all__ = [
     "BnBResult",
     "Evaluation",
     "RowOutcome",
+    "SearchDeadline",
     "SelectionSearch",
+    "build_search",
     "mask_of",
     "mask_to_gamma",
     "method_c",
@@ -159,8 +161,8 @@ class BnBResult:
     log: list[str] = field(default_factory=list)
 
 
-class _Deadline(Exception):
-    pass
+class SearchDeadline(Exception):
+    """The time limit ran out before an SDP the search needed (SelectionSearch.evaluate)."""
 
 
 # solve_many([(inputs, disturbed, bound), ...]) -> the evaluations, in order
@@ -290,7 +292,7 @@ class SelectionSearch:
             self.memo_hits += 1
             return ev
         if self.deadline is not None and self.clock() >= self.deadline:
-            raise _Deadline
+            raise SearchDeadline
         with sdp_deadline(self._wall_deadline()):
             ev = self._evaluate(key[0], key[1], bound)
         self._record(key, ev)
@@ -314,7 +316,7 @@ class SelectionSearch:
                 todo[key] = todo.get(key, False) or bound
         if todo:
             if self.deadline is not None and self.clock() >= self.deadline:
-                raise _Deadline
+                raise SearchDeadline
             asked = [(I, W, b) for (I, W), b in todo.items()]
             with sdp_deadline(self._wall_deadline()):
                 if self._solve_many is not None and len(asked) > 1:
@@ -335,6 +337,17 @@ class SelectionSearch:
                 f"SDP {self.sdps}: inputs {_esas(ev.inputs)}, disturbed {_esas(ev.disturbed)}:"
                 f" mu = {ev.mu:.6g}"
             )
+
+    def seed(self, known: Iterable[Evaluation]) -> None:
+        """Put evaluations of another search of the same SDPs into the memo, without counting
+        SDPs.  Only those that are their orbit's representative under this search's group
+        are taken (the memo and the dominance table assume the stored evaluation is the
+        representative's); with a trivial group that is every one."""
+        for ev in known:
+            key = self.group.canonical_pair(ev.inputs, ev.disturbed)
+            if key == (ev.inputs, ev.disturbed) and key not in self.memo:
+                self.memo[key] = ev
+                self._add_images(ev)
 
     def _add_images(self, ev: Evaluation) -> None:
         seen: set[tuple[int, int]] = set()
@@ -578,7 +591,7 @@ class SelectionSearch:
                 break
             try:
                 evs = self.evaluate_many([(w.I, w.W, w.node_bound) for w in waiting])
-            except _Deadline:
+            except SearchDeadline:
                 for w in waiting:
                     push(w.lb, w.L, w.U, w.bounded)
                 proven = False
@@ -674,7 +687,7 @@ class SelectionSearch:
                 S = next((T for T in tries if self.stabilisable(T)), None)
                 if S is not None:
                     self.evaluate(S, self.W_of(S))
-        except _Deadline:
+        except SearchDeadline:
             return
 
     # ------------------------------------------------------------------ problems
@@ -777,7 +790,7 @@ class SelectionSearch:
         return sorted(rows, key=lambda r: r.k)
 
 
-def _build_search(
+def build_search(
     model: Model, alpha: float, *, rho: float, u_max: float, p_min_eig: float,
     damaged: tuple[int, ...] | list[int], solver: str, deadline: float | None,
     progress: Progress | None, group: SymmetryGroup | None = None,
@@ -856,7 +869,7 @@ def _method_c(
     alpha = d.alpha if d.alpha is not None else DEFAULT_ALPHA
     rho, u_max = cfg.performance.rho, cfg.performance.u_max_N
     deadline = None if time_limit is None else t0 + float(time_limit)
-    search = _build_search(
+    search = build_search(
         model, alpha, rho=rho, u_max=u_max, p_min_eig=d.p_min_eig,
         damaged=tuple(cfg.periods.damaged), solver=d.solver, deadline=deadline,
         progress=progress, pool=pool,

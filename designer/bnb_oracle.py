@@ -95,6 +95,7 @@ Evaluator = Callable[[int, int, bool], Evaluation]
 # relative residual).  CVXOPT stops at "unknown" on most of these SDPs with residuals
 # 1e-7..1e-5 and primal-dual gaps ~1e-9.
 DUAL_FEAS_TOL = 1e-5
+DUAL_GAP_TOL = 1e-3  # the largest relative excess of the dual objective over the primal kept
 CHARGE_TOL = 1e-5
 
 
@@ -163,12 +164,17 @@ def _solve_chain(
         res, Z, nu_dual, dinf = attempt(prob)
         calls += 1
         # Weak duality needs a feasible dual point; CVXOPT's is feasible only to its residual,
-        # so a dual is trusted only when it is nearly feasible AND its objective meets the
-        # primal one (then both are the SDP optimum to the tolerance).  Without the input
-        # LMI the multiplier must also carry unit charge on W (<Z, Bd Bd'>/alpha = 1).
+        # so a dual is trusted only when it is nearly feasible and on the side of the primal
+        # value weak duality puts it (nu <= nu_dual, to the tolerance); its bound
+        # 1/sqrt(nu_dual) is then valid, if looser than mu by the gap, which DUAL_GAP_TOL
+        # caps (further off, the solver stopped far from the optimum).  Requiring the two
+        # to agree to REL_TOL, as before, rejected half of the 64-state singletons' duals
+        # (CVXOPT stops there at the first indefinite Newton system, gap 1e-5..6e-5).
+        # Without the input LMI the multiplier must also carry unit charge on W
+        # (<Z, Bd Bd'>/alpha = 1).
         usable = (
             Z is not None and dinf <= DUAL_FEAS_TOL and 0 < nu_dual < math.inf and res.nu > 0
-            and abs(nu_dual - res.nu) <= REL_TOL * nu_dual
+            and res.nu * (1.0 - REL_TOL) <= nu_dual <= res.nu * (1.0 + DUAL_GAP_TOL)
         )
         if usable and not prob.with_input:
             charge = float(np.sum(Z * (prob.Bd @ prob.Bd.T))) / prob.alpha

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from designer.bnb import Progress, RowOutcome, _build_search, mask_to_gamma
+from designer.bnb import Progress, RowOutcome, build_search, mask_to_gamma
 from designer.model import Model
 from designer.parallel import ProblemPool
 
@@ -116,7 +116,7 @@ def pareto_front(
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
     with ProblemPool(scheduler, workers or 1) as pool:
-        search = _build_search(
+        search = build_search(
             model, alpha, rho=rho, u_max=u_max, p_min_eig=p_min_eig, damaged=tuple(damaged),
             solver=solver, deadline=deadline, progress=progress, pool=pool,
         )

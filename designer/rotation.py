@@ -48,9 +48,9 @@ from numpy.typing import NDArray
 from designer.bnb import (
     REL_TOL,
     Evaluation,
+    SearchDeadline,
     SelectionSearch,
-    _build_search,
-    _Deadline,
+    build_search,
     mask_to_gamma,
 )
 from designer.common_lyapunov import common_lyapunov_gains
@@ -110,20 +110,6 @@ class RotationResult:
     switching: SwitchingReport
     log: list[str] = field(default_factory=list)
     evaluations: list[Evaluation] = field(default_factory=list)
-
-
-def _seed(search: SelectionSearch, known: Iterable[Evaluation]) -> None:
-    """Put evaluations of another search into this one's memo, without counting SDPs.
-
-    Only those that are their orbit's representative under this search's group are taken
-    (its memo and the heat of a candidate assume the stored evaluation is the
-    representative's); with a trivial group that is every one.
-    """
-    for ev in known:
-        key = search.group.canonical_pair(ev.inputs, ev.disturbed)
-        if key == (ev.inputs, ev.disturbed) and key not in search.memo:
-            search.memo[key] = ev
-            search._add_images(ev)
 
 
 def _first_period(cands: list[Candidate], picks: list[int], cfg: Config) -> list[int]:
@@ -344,7 +330,7 @@ def _generate(
     while not st.timed_out:
         try:
             got = st.gen.step()
-        except _Deadline:
+        except SearchDeadline:
             st.timed_out = True
             break
         if got is None:
@@ -482,12 +468,12 @@ def _design_rotation(
     alpha = d.alpha if d.alpha is not None else DEFAULT_ALPHA
     rho, u_max = cfg.performance.rho, cfg.performance.u_max_N
     deadline = None if time_limit is None else t0 + float(time_limit)
-    search = _build_search(
+    search = build_search(
         model, alpha, rho=rho, u_max=u_max, p_min_eig=d.p_min_eig,
         damaged=tuple(per.damaged), solver=d.solver, deadline=deadline, progress=None,
         pool=pool,
     )
-    _seed(search, known)
+    search.seed(known)
     n, T = model.n_u, per.count
     kmax = per.max_active if per.max_active is not None else n
     gen = BestFirstSelections(search, range(per.min_active, kmax + 1), d.actuator_weight)

@@ -12,7 +12,7 @@ import heapq
 import math
 from collections.abc import Callable
 
-from designer.bnb import REL_TOL, Evaluation, SelectionSearch, _Deadline
+from designer.bnb import REL_TOL, Evaluation, SearchDeadline, SelectionSearch
 
 __all__ = ["NODE_SDP_REACH", "BestFirstSelections"]
 
@@ -112,7 +112,7 @@ class BestFirstSelections:
                 for _, L, U, _, leaf in asks]
         try:
             evs = s.evaluate_many(reqs)
-        except _Deadline:
+        except SearchDeadline:
             for key, L, U, k, leaf in asks:
                 self._push(key, L, U, k, _BOUNDED if leaf else _FRESH)
             raise

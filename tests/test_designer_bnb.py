@@ -21,7 +21,7 @@ from designer.bnb import (
     REL_TOL,
     Evaluation,
     SelectionSearch,
-    _build_search,
+    build_search,
     mask_to_gamma,
     method_c,
     sdp_evaluator,
@@ -323,7 +323,7 @@ def test_real_bnb_equals_brute_force(fibres, per, dist):
     n = m.n_u
 
     def search():
-        return _build_search(m, ALPHA, rho=RHO, u_max=UMAX, p_min_eig=1e-7, damaged=(),
+        return build_search(m, ALPHA, rho=RHO, u_max=UMAX, p_min_eig=1e-7, damaged=(),
                              solver="auto", deadline=None, progress=None, evaluator=cached)
 
     s = search()
@@ -359,7 +359,7 @@ def test_node_bound_below_every_completion(fibres, per, dist):
     the true value of any completion, for every node of the 4-ESA tree."""
     m, cached, _ = _real(fibres, per, dist)
     n = m.n_u
-    s = _build_search(m, ALPHA, rho=RHO, u_max=UMAX, p_min_eig=1e-7, damaged=(),
+    s = build_search(m, ALPHA, rho=RHO, u_max=UMAX, p_min_eig=1e-7, damaged=(),
                       solver="auto", deadline=None, progress=None, evaluator=cached,
                       group=trivial_group(n))
     full = (1 << n) - 1
