@@ -105,6 +105,8 @@ def test_time_limit_gives_certified_rows_and_bounds(monkeypatch):
             assert true <= r.mu * (1 + 1e-9)
     assert any(not r.proven for r in res.rows)
     assert any(r.proven for r in res.rows)
+    # the row of one selection (every ESA) is settled by the root SDP the search starts with
+    assert res.rows[-1].proven and res.rows[-1].lower == res.rows[-1].mu
 
 
 def test_zero_time_limit_solves_nothing():
