@@ -18,12 +18,7 @@ import pytest
 from hil.build import build_sil
 from hil.lockstep import Scenario
 from hil.pil.agreement import timing_bound
-from hil.pil.commands import (
-    STEP_BUDGET_CYCLES,
-    STEP_GROWTH_ALLOWED,
-    STEP_MEASURED_CYCLES,
-    timing_summary,
-)
+from hil.pil.commands import STEP_BUDGET_CYCLES, step_growth, timing_summary
 from hil.pil.run import PilOptions, build_pil_firmware, run_pil
 from hil.run import simulate
 from hil.sil_lib import SilFirmware
@@ -189,12 +184,6 @@ def test_the_avr_build_computes_bit_for_bit_what_the_sil_build_computes(pil_and_
 
 def test_the_step_grows_no_longer_than_measured(pil_and_sil) -> None:
     """While the 8000-cycle budget is missed (the xfail above), a change that lengthens the
-    honest step still fails the build: at most STEP_GROWTH_ALLOWED over the step measured
-    when the estimator moved into it."""
+    honest step still fails the build (hil.pil.commands.step_growth)."""
     res = pil_and_sil["res"]
-    s = timing_summary(res.harness, res.design.control_rate_hz)["step_cycles"]
-    ceiling = STEP_MEASURED_CYCLES * (1.0 + STEP_GROWTH_ALLOWED)
-    assert s["max"] <= ceiling, (
-        f"exo_app_tick's longest step is {s['max']} cycles, over {ceiling:.0f} "
-        f"({STEP_MEASURED_CYCLES} measured + {100 * STEP_GROWTH_ALLOWED:g} %)"
-    )
+    assert (why := step_growth(res.harness, res.design.control_rate_hz)) is None, why

@@ -25,7 +25,7 @@ import numpy as np
 from designer.exceptions import ExoUserError
 
 __all__ = ["STEP_BUDGET_CYCLES", "STEP_GROWTH_ALLOWED", "STEP_MEASURED_CYCLES", "register",
-           "timing_summary"]
+           "step_growth", "timing_summary"]
 
 STEP_BUDGET_CYCLES = 8000  # 0.5 ms at 16 MHz: 25 % of a 500 Hz period (DESIGN.md budgets)
 # The budget is not met with the estimator inside the step (issue 6): measured 2026-12-13,
@@ -34,6 +34,16 @@ STEP_BUDGET_CYCLES = 8000  # 0.5 ms at 16 MHz: 25 % of a 500 Hz period (DESIGN.m
 # change that makes the step longer than this by more than STEP_GROWTH_ALLOWED.
 STEP_MEASURED_CYCLES = 10_296
 STEP_GROWTH_ALLOWED = 0.01
+
+
+def step_growth(harness: dict[str, Any], rate_hz: float) -> str | None:
+    """Why the run's longest step is over STEP_MEASURED_CYCLES + STEP_GROWTH_ALLOWED, or None."""
+    s = timing_summary(harness, rate_hz)["step_cycles"]
+    ceiling = STEP_MEASURED_CYCLES * (1.0 + STEP_GROWTH_ALLOWED)
+    if s["max"] <= ceiling:
+        return None
+    return (f"exo_app_tick's longest step is {s['max']} cycles, over {ceiling:.0f} "
+            f"({STEP_MEASURED_CYCLES} measured + {100 * STEP_GROWTH_ALLOWED:g} %)")
 
 
 def register(subparsers: Any) -> None:
