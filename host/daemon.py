@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import queue
 import random
+import sys
 import threading
 import time
 import traceback
@@ -178,7 +179,8 @@ class Daemon:
             self.transport.open()
             self.up = True
             if self.log_base is not None:
-                self.log = FrameLog(self.log_base, self.spec)
+                self.log = FrameLog(self.log_base, self.spec,
+                                    on_write_error=self._log_write_problem)
         except BaseException:
             self.transport.close()
             if self.server is not None:
@@ -211,10 +213,12 @@ class Daemon:
         self._drain_requests("the daemon stopped")
         self._event("stats", self._stats())
         self._event("daemon_stop", {})
-        if self.log is not None:
-            self.log.close()
-        self.transport.close()
-        self.up = False
+        try:
+            if self.log is not None:
+                self.log.close()  # LogWriteError: part of the recording never reached the disk
+        finally:
+            self.transport.close()
+            self.up = False
 
     def start(self) -> None:
         """Open (errors raise here, in the caller) and serve on a background thread."""
@@ -374,6 +378,16 @@ class Daemon:
         )
 
     # ------------------------------------------------------------------ link state
+    def _log_write_problem(self, problem: str | None) -> None:
+        """The recording stopped reaching the disk (or reaches it again): the board keeps
+        running and the records wait in memory, so the operator is told at once."""
+        if problem is None:
+            print("exo host: the recording is written again; nothing was lost", file=sys.stderr)
+            self._event("log_write_ok", {})
+        else:
+            print(f"exo host: {problem}", file=sys.stderr)
+            self._event("log_write_failing", {"problem": problem})
+
     def _link_down(self, reason: str) -> None:
         self.transport.close()
         self.up = False
@@ -608,5 +622,6 @@ class Daemon:
             "internal_errors": self.internal_errors,
             "log": [str(self.log.csv_path), str(self.log.mcap_path)] if self.log else None,
             "log_records": self.log.records if self.log else 0,
+            "log_write_error": self.log.write_error if self.log else None,
             "fault_names": self.spec.faults,
         }

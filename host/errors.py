@@ -14,6 +14,7 @@ __all__ = [
     "LinkLost",
     "LogExists",
     "LogPathError",
+    "LogWriteError",
     "ProtocolSpecError",
 ]
 
@@ -40,3 +41,9 @@ class DaemonNotRunning(ExoUserError, ConnectionError):
 
 class LogPathError(ExoUserError, OSError):
     """The log named by ``--log`` cannot be created where it was asked for."""
+
+
+class LogWriteError(ExoUserError, OSError):
+    """The recording cannot be written (a full disk, a removed drive): the daemon stops when
+    it can no longer hold the unwritten part in memory, or at its end, saying how much of the
+    recording is missing from the files."""

@@ -24,6 +24,7 @@ writes none) it is read sequentially by :func:`host.logread.read_mcap_log`. The 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -37,7 +38,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from host.codec import Frame
-from host.errors import LogExists, LogPathError
+from host.errors import LogExists, LogPathError, LogWriteError
 from host.spec import FieldSpec, ProtocolSpec
 
 __all__ = ["CSV_COLUMNS", "FrameLog", "frame_schema", "log_paths", "to_jsonable"]
@@ -137,21 +138,31 @@ class _BatchFile:
     def tell(self) -> int:
         return self._offset + len(self._buf)
 
+    @property
+    def held(self) -> int:
+        """Bytes written to this file but not yet to disk."""
+        return len(self._buf)
+
     def flush(self) -> None:
-        view = memoryview(self._buf)
+        """Write the buffer; on an OSError (ENOSPC) the unwritten rest stays buffered."""
         done = 0
-        while done < len(view):
-            done += os.write(self._fd, view[done:])
-        view.release()
-        self._offset += len(self._buf)
-        self._buf.clear()
+        try:
+            while done < len(self._buf):
+                # the buffer itself, no memoryview: a view still referenced (by an OSError's
+                # traceback) would forbid the resize below
+                done += os.write(self._fd, self._buf if done == 0 else self._buf[done:])
+        finally:
+            self._offset += done
+            del self._buf[:done]
 
     def fsync(self) -> None:
         os.fsync(self._fd)
 
     def close(self) -> None:
-        self.flush()
-        os.close(self._fd)
+        try:
+            self.flush()
+        finally:
+            os.close(self._fd)
 
 
 class FrameLog:
@@ -167,6 +178,12 @@ class FrameLog:
         Seconds between writes to disk; bounds what a ``kill -9`` loses.
     fsync_interval
         Seconds between ``fsync`` calls; bounds what a power cut loses.
+    held_limit
+        Bytes of records held in memory while the disk refuses them (ENOSPC), retried every
+        flush; beyond it :class:`~host.errors.LogWriteError` stops the daemon rather than
+        record what it cannot keep.
+    on_write_error
+        Told the problem when writing starts failing, and None when it works again.
     """
 
     def __init__(
@@ -175,8 +192,13 @@ class FrameLog:
         spec: ProtocolSpec,
         flush_interval: float = 0.25,
         fsync_interval: float = 5.0,
+        held_limit: int = 256 << 20,
+        on_write_error: Callable[[str | None], None] | None = None,
     ) -> None:
         self.spec = spec
+        self.held_limit = held_limit
+        self.on_write_error = on_write_error
+        self.write_error: str | None = None
         self.csv_path, self.mcap_path = log_paths(base)
         for path in (self.csv_path, self.mcap_path):
             if path.exists():
@@ -274,23 +296,69 @@ class FrameLog:
                 self._mcap_file.fsync()
                 self._last_fsync = now
 
+    @property
+    def held(self) -> int:
+        """Bytes of records not yet on disk (both files)."""
+        return self._csv_file.held + self._mcap_file.held
+
     def flush(self) -> None:
-        """Write every buffered record to both files, whole records only."""
+        """Write every buffered record to both files, whole records only.
+
+        When the disk refuses them the records stay in memory and the next flush retries;
+        the problem is reported once (``on_write_error``), and LogWriteError is raised when
+        more than ``held_limit`` bytes wait.
+        """
         self._last_flush = time.monotonic()
         text = self._text.getvalue()
         if text:
             self._csv_file.write(text.encode())
             self._text.seek(0)
             self._text.truncate()
-        self._csv_file.flush()
-        self._mcap.flush()
+        try:
+            self._csv_file.flush()
+            self._mcap.flush()  # finishes the chunk into _mcap_file, then flushes it
+        except OSError as exc:
+            first = self.write_error is None
+            self.write_error = (
+                f"cannot write the recording {self.csv_path.with_suffix('')}.csv/.mcap: "
+                f"{exc.strerror or exc}; {self.held / 1e6:.1f} MB of it held in memory and "
+                f"retried every {self.flush_interval:g} s: free space on "
+                f"{self.csv_path.parent}"
+            )
+            if first and self.on_write_error is not None:
+                self.on_write_error(self.write_error)
+            if self.held > self.held_limit:
+                raise LogWriteError(
+                    f"{self.write_error}; more than {self.held_limit / 1e6:.0f} MB waited, so "
+                    "the daemon stops recording; the files end at the last record written"
+                ) from exc
+            return
+        if self.write_error is not None:
+            self.write_error = None
+            if self.on_write_error is not None:
+                self.on_write_error(None)
 
     def close(self) -> None:
-        """Flush, write the MCAP summary (index) and close both files."""
+        """Flush, write the MCAP summary (index) and close both files.
+
+        Raises LogWriteError when part of the recording could not be written by then.
+        """
         if self.closed:
             return
-        self.flush()
-        self._mcap.finish()
-        self._mcap_file.close()
-        self._csv_file.close()
         self.closed = True
+        with contextlib.suppress(LogWriteError):  # what is still held is reported below
+            self.flush()
+        self._mcap.finish()
+        held = self.held
+        errors = []
+        for f in (self._mcap_file, self._csv_file):
+            try:
+                f.close()
+            except OSError as exc:
+                errors.append(exc)
+        if errors:
+            raise LogWriteError(
+                f"the last {held / 1e6:.2f} MB of the recording {self.csv_path.with_suffix('')}"
+                f".csv/.mcap could not be written ({errors[0].strerror or errors[0]}); the files "
+                "end at the last record written (host.logread reads them)"
+            ) from errors[0]

@@ -418,3 +418,49 @@ def test_bulk_corrupted_stream_through_the_daemon(rig_factory):
         if r["type"] == "telemetry"
     ]
     assert logged == stream.clean
+
+
+def test_a_full_disk_mid_run_is_reported_and_loses_no_frame(rig_factory, monkeypatch, capsys):
+    """ENOSPC while recording: the daemon says so at once (stderr, the status), keeps the
+    frames in memory, and once the disk has room every frame sent is in both files."""
+    import errno
+    import os
+
+    from host import logger as logger_mod
+
+    real_write = os.write
+    full = {"on": False}
+    log_fds: set[int] = set()
+
+    def write(fd: int, data) -> int:  # the log's files only: the pty and socket still work
+        if full["on"] and fd in log_fds:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    monkeypatch.setattr(logger_mod.os, "write", write)
+    rig = rig_factory()
+    log_fds.update({rig.daemon.log._csv_file._fd, rig.daemon.log._mcap_file._fd})
+    rig.cli("send", "start")
+    assert wait_for(lambda: rig.daemon.type_counts.get("telemetry", 0) >= 20)
+    full["on"] = True
+    assert wait_for(lambda: rig.daemon.snapshot()["log_write_error"] is not None)
+    n = rig.daemon.type_counts.get("telemetry", 0)
+    assert wait_for(lambda: rig.daemon.type_counts.get("telemetry", 0) >= n + 30)
+    full["on"] = False
+    assert wait_for(lambda: rig.daemon.snapshot()["log_write_error"] is None)
+    rig.close()
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "held in memory" in err
+    assert "written again; nothing was lost" in err
+    csv_log = read_csv_log(rig.log.with_suffix(".csv"))
+    mcap_log = read_mcap_log(rig.log.with_suffix(".mcap"))
+    assert not csv_log.torn_tail and mcap_log.complete
+    tel_seqs = [r["seq"] for r in csv_log.rows if r["type"] == "telemetry"]
+    sent_tel = [f.seq for f in rig.emu.sent if f.name == "telemetry"]
+    # every telemetry frame the daemon accepted, in order, none lost across the full disk
+    i0 = sent_tel.index(tel_seqs[0])
+    assert tel_seqs == sent_tel[i0:i0 + len(tel_seqs)] and len(tel_seqs) >= n + 30
+    assert len(tel_seqs) == rig.daemon.type_counts["telemetry"]
+    assert [m["seq"] for m in mcap_log.topic("/exo/telemetry")] == tel_seqs
+    events = [r["type"] for r in csv_log.rows if r["record"] == "event"]
+    assert "log_write_failing" in events and "log_write_ok" in events
