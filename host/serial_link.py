@@ -57,10 +57,26 @@ def open_serial(port: str, baud: int) -> serial.Serial:
         raise LinkError(_explain(port, exc)) from exc
     try:
         fcntl.ioctl(ser.fileno(), termios.TIOCEXCL)
-    except OSError as exc:
+        _keep_dtr_on_close(ser.fileno())
+    except (OSError, termios.error) as exc:
         ser.close()
         raise LinkError(_explain(port, exc)) from exc
     return ser
+
+
+def _keep_dtr_on_close(fd: int) -> None:
+    """Clear HUPCL, so that closing the port leaves DTR asserted.
+
+    The Mega's auto-reset couples DTR's assertion into RESET: the kernel asserts DTR at every
+    open, and with HUPCL (Linux's default) drops it at every close, so each open after a
+    close (a daemon restart, `exo host info` on the board's port) reset the running
+    controller into its bootloader.  With HUPCL cleared DTR stays asserted between opens and
+    only the first open after the board is plugged in resets it.  avrdude sets its own line
+    states to reset the board for flashing, so `exo flash` is unaffected.
+    """
+    attrs = termios.tcgetattr(fd)
+    attrs[2] &= ~termios.HUPCL
+    termios.tcsetattr(fd, termios.TCSANOW, attrs)
 
 
 class SerialTransport:

@@ -464,3 +464,28 @@ def test_a_full_disk_mid_run_is_reported_and_loses_no_frame(rig_factory, monkeyp
     assert [m["seq"] for m in mcap_log.topic("/exo/telemetry")] == tel_seqs
     events = [r["type"] for r in csv_log.rows if r["record"] == "event"]
     assert "log_write_failing" in events and "log_write_ok" in events
+
+
+def test_closing_the_port_leaves_dtr_up_so_the_next_open_does_not_reset_the_board(short_tmp):
+    """HUPCL cleared on the board's tty: the Mega's auto-reset fires on DTR's assertion, and
+    with Linux's default HUPCL every close dropped DTR, so every later open (a daemon
+    restart, `exo host info`) reset the running controller."""
+    import termios
+
+    from host.serial_link import open_serial
+
+    emu = DeviceEmulator()
+    port = emu.start_pty(short_tmp / "ttyEXO")
+    try:
+        fd = os.open(port, os.O_RDWR | os.O_NOCTTY)
+        try:
+            attrs = termios.tcgetattr(fd)
+            attrs[2] |= termios.HUPCL
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+            ser = open_serial(port, 1_000_000)
+            ser.close()
+            assert not termios.tcgetattr(fd)[2] & termios.HUPCL
+        finally:
+            os.close(fd)
+    finally:
+        emu.close()
