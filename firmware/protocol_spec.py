@@ -1,24 +1,24 @@
 """The frame spec (``firmware/protocol/protocol.toml``) as data for the C template and tests.
 
-Array lengths ``NX``/``NU`` are resolved with the design's dimensions, so every offset in the
-rendered ``exo_protocol.h`` is a number the compiler can check against the spec.
+Parsed and checked once, by :func:`host.spec.load_spec` (the host's codec reads the same file:
+one parser, one set of rules); here its fields get byte offsets, with the array lengths
+``NX``/``NU`` resolved from the design's dimensions, so every offset in the rendered
+``exo_protocol.h`` is a number the compiler can check against the spec.
 """
 
 from __future__ import annotations
 
-import re
-import tomllib
+import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from designer.exceptions import ExoUserError
+from host.spec import DEFAULT_SPEC_PATH, CanMap, Dims, FieldSpec
+from host.spec import load_spec as load_protocol
 
-__all__ = ["SPEC_PATH", "CanSpec", "Field", "Frame", "Spec", "load_spec"]
+__all__ = ["SPEC_PATH", "Field", "Frame", "Spec", "load_spec"]
 
-SPEC_PATH = Path(__file__).parent / "protocol" / "protocol.toml"
-SCALAR_SIZE = {"u8": 1, "i8": 1, "u16": 2, "i16": 2, "u32": 4, "i32": 4, "f32": 4}
-_ARRAY = re.compile(r"^(u8|i8|u16|i16|u32|i32|f32)\[([A-Z]+|\d+)\]$")
+SPEC_PATH = DEFAULT_SPEC_PATH
+_STRUCT = {"u8": "B", "i8": "b", "u16": "H", "i16": "h", "u32": "I", "i32": "i", "f32": "f"}
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class Field:
 
     @property
     def size(self) -> int:
-        return SCALAR_SIZE[self.type] * self.count
+        return struct.calcsize("<" + _STRUCT[self.type]) * self.count
 
 
 @dataclass(frozen=True)
@@ -47,16 +47,6 @@ class Frame:
 
 
 @dataclass(frozen=True)
-class CanSpec:
-    host_to_device_base: int
-    device_to_host_base: int
-    counter_bits: int
-    index_bits: int
-    first_segment_data: int
-    next_segment_data: int
-
-
-@dataclass(frozen=True)
 class Spec:
     version: int
     max_frame_bytes: int
@@ -64,7 +54,7 @@ class Spec:
     frames: tuple[Frame, ...]
     results: dict[str, int]
     faults: dict[str, int]
-    can: CanSpec
+    can: CanMap
 
     @property
     def header_len(self) -> int:
@@ -77,38 +67,29 @@ class Spec:
         raise KeyError(name)
 
 
-def _fields(raw: list[dict[str, Any]], dims: dict[str, int], where: str) -> tuple[Field, ...]:
+def _fields(specs: tuple[FieldSpec, ...], dims: Dims) -> tuple[Field, ...]:
     out, off = [], 0
-    for f in raw:
-        t = f["type"]
-        if t in SCALAR_SIZE:
-            fld = Field(f["name"], t, 1, off, False)
-        else:
-            m = _ARRAY.match(t)
-            if not m:
-                raise ExoUserError(f"{SPEC_PATH}: {where}.{f['name']}: unknown type {t!r}")
-            n = m.group(2)
-            count = int(n) if n.isdigit() else dims[n]
-            fld = Field(f["name"], m.group(1), count, off, True)
+    for f in specs:
+        fld = Field(f.name, f.scalar, f.count(dims), off, f.is_array)
         out.append(fld)
         off += fld.size
     return tuple(out)
 
 
 def load_spec(dims: dict[str, int], path: Path = SPEC_PATH) -> Spec:
-    """Parse the spec with array lengths from ``dims`` (``{"NX": .., "NU": ..}``)."""
-    raw = tomllib.loads(path.read_text())
-    frames = tuple(
-        Frame(f["name"], int(f["id"]), f["direction"],
-              _fields(f.get("fields", []), dims, f["name"]))
-        for f in raw["frame"]
-    )
+    """The spec with array lengths from ``dims`` (``{"NX": .., "NU": ..}``), in file order.
+
+    Raises :class:`host.errors.ProtocolSpecError` (a user error) for a malformed file.
+    """
+    proto = load_protocol(path)
+    d = Dims(nx=int(dims["NX"]), nu=int(dims["NU"]))
     return Spec(
-        version=int(raw["version"]),
-        max_frame_bytes=int(raw["max_frame_bytes"]),
-        header=_fields(raw["header"], dims, "header"),
-        frames=frames,
-        results={k: int(v) for k, v in raw["results"].items()},
-        faults={k: int(v) for k, v in raw["faults"].items()},
-        can=CanSpec(**{k: int(v) for k, v in raw["can"].items()}),
+        version=proto.version,
+        max_frame_bytes=proto.max_frame_bytes,
+        header=_fields(proto.header_fields, d),
+        frames=tuple(Frame(f.name, f.id, f.direction, _fields(f.fields, d))
+                     for f in proto.frames.values()),
+        results=dict(proto.results),
+        faults=dict(proto.faults),
+        can=proto.can,
     )
