@@ -134,9 +134,8 @@ def solve_cvxopt(data: ConicData, tol: float = 1e-7, *, reltol: float = 1e-6,
     Gc = cvxopt.spmatrix(cvxopt.matrix(G.data), cvxopt.matrix(G.row.astype(np.int64)),
                          cvxopt.matrix(G.col.astype(np.int64)), size=G.shape)
     dims = {"l": 0, "q": [], "s": [lmi.k for lmi in data.lmis]}
-    # refinement 0: the kron KKT solver refines against the exact operator itself, and
-    # CVXOPT's own step on top doubled the triangular solves (10 a Newton step at 64 states,
-    # 1.7 of 9.6 s; memory-bound, 0.25 s each at 128 states) with the same iterations and mu
+    # CVXOPT's default refinement (one step for 's' cones) is the only one: see
+    # designer/structured_kkt.py for what a second one cost
     opts = {"show_progress": False, "abstol": tol, "reltol": reltol, "feastol": feastol,
             "maxiters": 60}
     if kkt == "kron":
