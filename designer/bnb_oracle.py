@@ -18,9 +18,8 @@ input LMI) it carries unit charge on W; every lower bound is then taken REL_TOL 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -106,31 +105,16 @@ def _cvxpy_dual_solve(prob: LmiProblem, solver: str) -> tuple[SolverResult, Any,
     its tolerances; then its objective is trusted as the bound on nu (the dual feasibility is
     reported as 0), otherwise it is not (inf).
     """
-    import cvxpy as cp
+    from designer.solvers.cvxpy_model import solve_problem
 
-    from designer.solvers.cvxpy_model import build
-
-    problem, Pv, Yv, nuv = build(prob)
     opts: dict[str, Any] = (
         {"abstol": 1e-7, "reltol": 1e-6, "feastol": 1e-7, "kktsolver": "robust"}
         if solver == "CVXOPT" else {}
     )
-    t0 = time.perf_counter()
-    try:
-        problem.solve(solver=solver, **opts)
-        status = "optimal" if problem.status == cp.OPTIMAL else "unknown"
-    except cp.error.SolverError:
-        status = "error"
-    wall = time.perf_counter() - t0
-    stats = problem.solver_stats
-    iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
-    if Pv.value is None or Yv.value is None or nuv.value is None:
-        return SolverResult(None, None, math.nan, status, iters, 1e-7, wall, solver), None, \
-            math.inf, math.inf
-    res = SolverResult(np.asarray(Pv.value), np.asarray(Yv.value), float(nuv.value), status,
-                       iters, 1e-7, wall, f"CVXPY-{solver}")
+    res, problem = solve_problem(prob, solver, opts, 1e-7)
+    res = replace(res, solver=f"CVXPY-{solver}")
     Z = problem.constraints[0].dual_value
-    ok = status == "optimal" and Z is not None
+    ok = res.status == "optimal" and res.P is not None and Z is not None
     return res, (np.asarray(Z) if ok else None), (res.nu if ok else math.inf), \
         (0.0 if ok else math.inf)
 

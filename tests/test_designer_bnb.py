@@ -429,3 +429,22 @@ def test_method_c_infeasible_target_and_damaged(monkeypatch):
     assert not res.synthesis.inputs[:2].any()
     assert res.details["proven"] and res.gap == 0.0
     assert res.synthesis.certified and res.synthesis.mu ** 2 <= 0.4
+
+
+@pytest.mark.parametrize("solver", ["CVXOPT", "CLARABEL"])
+def test_the_cvxpy_fallbacks_of_a_node_sdp_give_its_value_and_a_usable_dual(solver):
+    """The chain's last resorts (cvxpy with CVXOPT's robust KKT solver, or Clarabel) reach
+    the direct solve's nu and return the decay multiplier the dual transfer needs."""
+    from designer import bnb_oracle
+    from designer.lmi import scaled_problem
+    from designer.solvers.cvxopt_conic import solve_with_duals
+
+    m = build_model(_cfg(1, 4, "actuator"))
+    g = np.array([True, False, True, False])
+    prob = scaled_problem(m, g, g, ALPHA, RHO, UMAX, 1e-7, with_input=False)
+    direct, _, _, _ = solve_with_duals(prob)
+    res, Z, nu_dual, dinf = bnb_oracle._cvxpy_dual_solve(prob, solver)
+    assert res.solver == f"CVXPY-{solver}" and res.status == "optimal"
+    assert res.nu == pytest.approx(direct.nu, rel=1e-5)
+    assert Z is not None and dinf == 0.0 and nu_dual == res.nu
+    assert np.linalg.eigvalsh(0.5 * (Z + Z.T)).min() > -1e-7 * np.abs(Z).max()

@@ -15,7 +15,7 @@ import numpy as np
 
 from designer.solvers.base import LmiProblem, SolverResult
 
-__all__ = ["build", "solve_with"]
+__all__ = ["build", "solve_problem", "solve_with"]
 
 # cvxpy's status strings mapped onto the adapters' vocabulary (designer.solvers.base).
 STATUS_MAP = {
@@ -59,6 +59,13 @@ def solve_with(
     prob: LmiProblem, solver: str, options: dict[str, Any], tolerance: float
 ) -> SolverResult:
     """Solve ``prob`` through cvxpy with ``solver``; never raise on a solver failure."""
+    return solve_problem(prob, solver, options, tolerance)[0]
+
+
+def solve_problem(
+    prob: LmiProblem, solver: str, options: dict[str, Any], tolerance: float
+) -> tuple[SolverResult, cp.Problem]:
+    """:func:`solve_with`, and the solved cvxpy problem (its constraints carry the duals)."""
     problem, P, Y, nu = build(prob)
     t0 = time.perf_counter()
     try:
@@ -70,9 +77,10 @@ def solve_with(
     stats = problem.solver_stats
     iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else -1
     if P.value is None or Y.value is None or nu.value is None:
-        return SolverResult(None, None, float("nan"), status, iters, tolerance, wall, solver)
+        return SolverResult(None, None, float("nan"), status, iters, tolerance, wall,
+                            solver), problem
     Pv = np.asarray(P.value, dtype=float)
     return SolverResult(
         0.5 * (Pv + Pv.T), np.asarray(Y.value, dtype=float), float(nu.value), status, iters,
         tolerance, wall, solver,
-    )
+    ), problem
