@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from host.codec import CobsDeframer, FrameDecoder, FrameEncoder, LinkCounters  # noqa: E402
 from host.control import request  # noqa: E402
-from host.emulator import DeviceEmulator, telemetry_values  # noqa: E402
+from host.emulator import DeviceEmulator, daemon_argv, telemetry_values  # noqa: E402
 from host.spec import Dims, default_spec  # noqa: E402
 
 SPEC = default_spec()
@@ -148,21 +148,7 @@ def daemon_cpu_share(seconds: float) -> dict[str, float]:
         port = emu.start_pty(tmp / "tty")
         sock = tmp / "h.sock"
         proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "designer.cli",
-                "host",
-                "run",
-                "--port",
-                port,
-                "--log",
-                str(tmp / "run"),
-                "--socket",
-                str(sock),
-                "--status-interval",
-                "5",
-            ],
+            daemon_argv(port, tmp / "run", sock, 5),
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,

@@ -15,6 +15,7 @@ import contextlib
 import errno
 import os
 import select
+import sys
 import threading
 import time
 import tty
@@ -26,9 +27,18 @@ from typing import Any
 from host.codec import CobsDeframer, Frame, FrameDecoder, FrameEncoder, LinkCounters
 from host.spec import Dims, ProtocolSpec, default_spec
 
-__all__ = ["DeviceEmulator", "SentFrame", "telemetry_values"]
+__all__ = ["DeviceEmulator", "SentFrame", "daemon_argv", "telemetry_values"]
 
 _RUNNING, _AUTO, _SAFE, _HEARTBEAT = 0x01, 0x02, 0x04, 0x08
+
+
+def daemon_argv(port: str, log: Path | str, socket: Path | str,
+                status_interval: float) -> list[str]:
+    """``exo host run`` on ``port`` as a subprocess command line, for tests and benchmarks
+    that need the daemon in a process of its own (kill -9, its CPU share)."""
+    return [sys.executable, "-m", "designer.cli", "host", "run", "--port", port,
+            "--log", str(log), "--socket", str(socket), "--status-interval",
+            f"{status_interval:g}"]
 
 
 def telemetry_values(tick: int, nx: int, nu: int, running: bool) -> tuple[list[int], list[int]]:

@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from host.control import request
-from host.emulator import DeviceEmulator
+from host.emulator import DeviceEmulator, daemon_argv
 from host.logread import read_csv_log, read_mcap_log
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,21 +31,7 @@ def short_tmp() -> Iterator[Path]:
 
 def _spawn(port: str, log: Path, sock: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "designer.cli",
-            "host",
-            "run",
-            "--port",
-            port,
-            "--log",
-            str(log),
-            "--socket",
-            str(sock),
-            "--status-interval",
-            "0.5",
-        ],
+        daemon_argv(port, log, sock, 0.5),
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
