@@ -62,40 +62,22 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from firmware.timing import (  # noqa: E402
+    ESTIMATOR_CYCLES_ONCE,
+    ESTIMATOR_CYCLES_PER_SENSOR,
+    ESTIMATOR_PRODUCTS_PER_SENSOR,
+    FLOOR_CYCLES_PER_MAC,
+    KERNEL_CYCLES_PER_MAC,
+    KERNEL_CYCLES_PER_STATE_AND_GROUP,
+    KERNEL_CYCLES_PER_STATE_ONCE,
+    estimator_cycles,
+    kernel_cycles,
+    shift_cycles,
+)
 from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary  # noqa: E402
 from hil.pil.run import PilOptions, run_pil  # noqa: E402
 
-FLOOR_CYCLES_PER_MAC = 8  # also per 16x16 product of the estimator: 4 MUL/MULSU
-KERNEL_CYCLES_PER_MAC = 23
-KERNEL_CYCLES_PER_STATE_AND_GROUP = 5
-KERNEL_CYCLES_PER_STATE_ONCE = 3  # sum_j x'_j, in the first group's pass
-ESTIMATOR_PRODUCTS_PER_SENSOR = 3  # v tsv, r a, r b
-ESTIMATOR_CYCLES_PER_SENSOR = 135  # hal_estimate's common path, the shift by POS_SHIFT apart
-ESTIMATOR_CYCLES_ONCE = 134  # its call, register saves and constant loads
 STEP_PARTS = {"estimate": ("hal_estimate",), "u = -K x kernel": ("hal_gain_rows",)}
-
-
-def shift_cycles(pos_shift: int) -> int:
-    """hal_estimate's count << POS_SHIFT: a byte move from 8, SWAP for 4 bits at once."""
-    if pos_shift >= 8:
-        return 2 + (pos_shift - 8)
-    if pos_shift >= 4:
-        return 6 + 2 * (pos_shift - 4)
-    return 2 * pos_shift
-
-
-def estimator_cycles(n_mass: int, pos_shift: int) -> int:
-    """Cycles of hal_estimate with every sensor inside the window and no clamp."""
-    return n_mass * (ESTIMATOR_CYCLES_PER_SENSOR + shift_cycles(pos_shift)) + ESTIMATOR_CYCLES_ONCE
-
-
-def kernel_cycles(n_active: int, n_x: int) -> int:
-    """Cycles of the firmware's gain kernel loop alone: groups of 4 rows, the last of 2."""
-    rows = n_active + (n_active & 1)
-    groups = rows // 4 + (rows % 4 != 0)
-    return (rows * n_x * KERNEL_CYCLES_PER_MAC
-            + groups * n_x * KERNEL_CYCLES_PER_STATE_AND_GROUP
-            + n_x * KERNEL_CYCLES_PER_STATE_ONCE)
 VECTOR_NAMES = {17: "TIMER1_COMPA (tick)", 18: "TIMER1_COMPB", 25: "USART0_RX",
                 26: "USART0_UDRE", 27: "USART0_TX", 29: "ADC"}
 

@@ -316,6 +316,10 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
             [
                 ["gains the loop runs", smp.get("gains")],
                 ["spectral radius of the augmented loop", f"{smp['spectral_radius']:.8f}"],
+                # None (NaN in the record) where no firmware timing model applies
+                ["the board's loop delay [ms] (sample age + step, firmware/timing.py)",
+                 _fmt(None if smp.get("loop_delay_s") is None else 1e3 * smp["loop_delay_s"])],
+                ["spectral radius with that delay", _fmt(smp.get("spectral_radius_delayed"))],
                 ["mu_sampled = max ||p_k|| / rho", smp["mu_sampled"]],
                 ["continuous simulation max ||p|| / rho", smp["mu_continuous_sim"]],
                 ["margin 1 - mu_sampled / mu (>= -tolerance passes)", smp["margin"]],
@@ -352,6 +356,9 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
             "`[firmware.adc]` (metres_per_count).",
             "",
         ]
+    warnings = [w for v in ver.get("periods", [ver]) if (w := v["sampled"].get("delay_warning"))]
+    if warnings:
+        out += ["**Warning:** " + w for w in dict.fromkeys(warnings)] + [""]
     if ver.get("reasons"):
         out += ["Failures:", ""] + [f"- {r}" for r in ver["reasons"]] + [""]
     out += ["## Solver records", ""]

@@ -84,25 +84,42 @@ def discretise(A: Array, B: Array, Ts: float) -> tuple[Array, Array]:
 
 
 def augmented_loop(
-    model: Model, K: object, gamma: object, gains: AlphaBeta
+    model: Model, K: object, gamma: object, gains: AlphaBeta, delay_s: float = 0.0
 ) -> Array:
     """The linear sampled loop (no saturation) as one matrix on z_k = [x_k; x̂_{k-1}; v̂_{k-1}].
 
-    Its spectral radius decides the stability of the loop the firmware runs.
+    Its spectral radius decides the stability of the loop the firmware runs.  With
+    ``delay_s`` = tau in (0, Ts] the force computed from the samples of tick k acts from
+    tau after them (the board's sample age plus its computation, firmware/timing.py), the
+    previous force until then, and z_k also holds u_{k-1}: the exact discretisation of the
+    split hold, x_{k+1} = e^{A (Ts - tau)} (e^{A tau} x_k + B_tau u_{k-1}) + B_{Ts - tau} u_k.
     """
     g = selection_vector(gamma, model.n_u)
     Kf = full_gain(K, g, model.n_u, model.n_x)
-    n_m = model.n_mass
-    Ad, Bud = discretise(model.A, model.Bu, gains.Ts)
+    n_m, n_x, n_u = model.n_mass, model.n_x, model.n_u
+    if not 0.0 <= delay_s <= gains.Ts:
+        raise ValueError(f"augmented_loop: delay_s = {delay_s} must lie in [0, Ts = {gains.Ts}]")
     F, G = estimator_matrices(n_m, gains)
-    Cy = np.hstack([np.eye(n_m), np.zeros((n_m, model.n_x - n_m))])
+    Cy = np.hstack([np.eye(n_m), np.zeros((n_m, n_x - n_m))])
     # estimate after the update: e_k = F e_{k-1} + G Cy x_k ; u_k = -K e_k
-    n_z = model.n_x + 2 * n_m
-    E = np.hstack([G @ Cy, F])  # e_k as a function of z_k
-    U = -Kf @ E  # u_k as a function of z_k
+    if delay_s == 0.0:
+        Ad, Bud = discretise(model.A, model.Bu, gains.Ts)
+        n_z = n_x + 2 * n_m
+        E = np.hstack([G @ Cy, F])  # e_k as a function of z_k
+        U = -Kf @ E  # u_k as a function of z_k
+        Phi = np.zeros((n_z, n_z))
+        Phi[:n_x] = np.hstack([Ad, np.zeros((n_x, 2 * n_m))]) + Bud @ U
+        Phi[n_x:] = E
+        return Phi
+    A1, B1 = discretise(model.A, model.Bu, delay_s)
+    A2, B2 = discretise(model.A, model.Bu, gains.Ts - delay_s)
+    n_z = n_x + 2 * n_m + n_u
+    E = np.hstack([G @ Cy, F, np.zeros((2 * n_m, n_u))])
+    U = -Kf @ E
     Phi = np.zeros((n_z, n_z))
-    Phi[: model.n_x] = np.hstack([Ad, np.zeros((model.n_x, 2 * n_m))]) + Bud @ U
-    Phi[model.n_x :] = E
+    Phi[:n_x] = np.hstack([A2 @ A1, np.zeros((n_x, 2 * n_m)), A2 @ B1]) + B2 @ U
+    Phi[n_x:n_x + 2 * n_m] = E
+    Phi[n_x + 2 * n_m:] = U
     return Phi
 
 

@@ -286,9 +286,34 @@ class SampledCheck:
     max_abs_position_m: float
     adc_range_m: float
     ok: bool
+    # the same loop with the board's delay (firmware/timing.py: sample age + the step),
+    # NaN where no firmware model applies (float gains, a network larger than one board)
+    loop_delay_s: float = float("nan")
+    spectral_radius_delayed: float = float("nan")
+
+    @property
+    def delay_warning(self) -> str | None:
+        """Why the loop as the board runs it (with its delay) would not be stable, or None.
+
+        Reported, not a failure: the design does not yet account for the delay (the
+        certificate is for the undelayed loop), and a refusal would leave no design to fix.
+        """
+        if not self.spectral_radius_delayed >= 1.0:
+            return None
+        return (
+            f"with the board's loop delay of {1e3 * self.loop_delay_s:.2f} ms (the sensors' "
+            f"mean age at the tick plus the step until the PWM takes the new duty, "
+            f"firmware/timing.py) the sampled loop is unstable (spectral radius "
+            f"{self.spectral_radius_delayed:.5f}, {self.spectral_radius:.5f} without it): on "
+            "the board the muscle would oscillate until a sensor leaves its window and the "
+            "firmware stops it (`exo pil` shows it). On the paper's network the designs with "
+            "fewer active ESAs (methods B and C) are stable with the delay"
+        )
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        out["delay_warning"] = self.delay_warning
+        return out
 
 
 def check_sampled(
@@ -316,6 +341,10 @@ def check_sampled(
     if gains is None:
         gains = alpha_beta_gains(fw.estimator_bandwidth_hz, fw.control_rate_hz)
     radius = spectral_radius(augmented_loop(model, Kuse, g, gains))
+    delay = _board_loop_delay(model, cfg, g)
+    radius_delayed = float("nan")
+    if delay <= gains.Ts:  # NaN (no model) compares False; beyond Ts the step overruns
+        radius_delayed = spectral_radius(augmented_loop(model, Kuse, g, gains, delay_s=delay))
     f_max = cfg.actuator.max_force_N
     amp = sim.disturbance_amplitude_N
     tol = sim.sampled_mu_tolerance
@@ -362,8 +391,22 @@ def check_sampled(
         max_abs_position_m=max_pos,
         adc_range_m=adc_range,
         ok=bool(ok),
+        loop_delay_s=delay,
+        spectral_radius_delayed=radius_delayed,
     )
     return check, traces
+
+
+def _board_loop_delay(model: Model, cfg: Config, g: Any) -> float:
+    """The firmware's sample-to-force delay for this design, NaN where it has no model."""
+    from firmware.design_io import MAX_ESAS, MAX_STATES
+    from firmware.timing import loop_delay_s
+
+    if (cfg.firmware.number_format != "fixed" or model.n_x > MAX_STATES
+            or model.n_u > MAX_ESAS):
+        return float("nan")
+    return loop_delay_s(int(np.count_nonzero(g)), model.n_x, model.n_mass,
+                        cfg.firmware.pwm_frequency_hz)
 
 
 @dataclass(frozen=True)

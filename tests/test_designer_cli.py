@@ -111,6 +111,14 @@ def test_design_method_a_on_the_default(tmp_path: Path) -> None:
     assert doc["overrides"] == {"design.method": "A", "design.alpha": 0.1}
     # number_format = "fixed": the sampled loop was verified with the firmware's int16 gains
     assert doc["verification"]["sampled"]["gains"].startswith("the firmware's int16 gains")
+    # all 8 ESAs: the board's ~1.1 ms loop delay (firmware/timing.py) destabilises the
+    # sampled loop, as PIL shows (positions grow until a sensor fault at ~0.2 s); it is
+    # reported at once, in the record and the report
+    smp = doc["verification"]["sampled"]
+    assert 0.9e-3 < smp["loop_delay_s"] < 1.3e-3 and smp["spectral_radius"] < 1
+    assert smp["spectral_radius_delayed"] > 1 and "unstable" in smp["delay_warning"]
+    assert "WARNING: with the board's loop delay" in proc.stderr
+    assert "**Warning:** with the board's loop delay" in (out / "report.md").read_text()
 
 
 def test_a_network_larger_than_one_board_is_designed_and_recorded(tmp_path: Path) -> None:
@@ -143,6 +151,10 @@ def test_design_default_method_c(tmp_path: Path) -> None:
     assert doc["method"] == "C"
     assert p0["mu"] ** 2 <= cfg.design.target_mu2
     assert p0["bounds"]["gap"] == 0  # proven
+    # one ESA: stable with the board's loop delay too, and nothing to warn about
+    smp = doc["verification"]["sampled"]
+    assert smp["spectral_radius_delayed"] < 1 and smp["delay_warning"] is None
+    assert "WARNING" not in proc.stderr
 
 
 def test_damaged_esas_stay_off_and_the_old_output_is_replaced(tmp_path: Path) -> None:

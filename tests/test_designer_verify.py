@@ -304,3 +304,44 @@ def test_failing_designs_are_refused_with_the_reason() -> None:
     assert v.sampled.spectral_radius > 1 and not v.passed
     with pytest.raises(VerificationFailed, match="sampled loop at 500 Hz"):
         require_passed([v])
+
+
+def test_the_delayed_loop_matrix_is_the_split_hold_simulated_step_by_step():
+    """augmented_loop with a delay tau against an independent stepping of the same loop: the
+    plant integrated by matrix exponentials over [t_k, t_k + tau) with u_{k-1} and over
+    [t_k + tau, t_{k+1}) with u_k, the estimator and the gain applied as the firmware does."""
+    from designer.config import default_config_text, parse_config
+    from designer.lmi import synthesize
+
+    cfg = parse_config(default_config_text().replace("esas_per_fibre = 8", "esas_per_fibre = 2"))
+    m = build_model(cfg)
+    g = np.ones(m.n_u, dtype=bool)
+    syn = synthesize(m, g, 0.1, rho=cfg.performance.rho, u_max=cfg.performance.u_max_N)
+    gains = alpha_beta_gains(cfg.firmware.estimator_bandwidth_hz, cfg.firmware.control_rate_hz)
+    Ts, tau = gains.Ts, 0.37 * gains.Ts
+    Phi = augmented_loop(m, syn.K, g, gains, delay_s=tau)
+    n, nm = m.n_x, m.n_mass
+
+    def flow(x, u, t):
+        blk = np.zeros((n + m.n_u, n + m.n_u))
+        blk[:n, :n], blk[:n, n:] = m.A, m.Bu
+        E = sla.expm(blk * t)
+        return E[:n, :n] @ x + E[:n, n:] @ u
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=n) * 1e-3
+    est = (rng.normal(size=nm) * 1e-3, rng.normal(size=nm) * 1e-3)
+    u_prev = rng.normal(size=m.n_u) * 1e-2
+    z = np.concatenate([x, est[0], est[1], u_prev])
+    for _ in range(25):
+        xh, vh = estimator_step(est[0], est[1], x[:nm], gains)
+        u = -syn.K @ np.concatenate([xh, vh])
+        x = flow(flow(x, u_prev, tau), u, Ts - tau)
+        est, u_prev = (xh, vh), u
+        z = Phi @ z
+    assert np.allclose(z[:n], x, rtol=1e-9, atol=1e-14)
+    assert np.allclose(z[-m.n_u:], u_prev, rtol=1e-9, atol=1e-14)
+    # no delay: the loop of the firmware's order as before, and continuous in tau
+    r0 = np.max(np.abs(np.linalg.eigvals(augmented_loop(m, syn.K, g, gains))))
+    r_eps = np.max(np.abs(np.linalg.eigvals(augmented_loop(m, syn.K, g, gains, delay_s=1e-12))))
+    assert r_eps == pytest.approx(r0, abs=1e-8)

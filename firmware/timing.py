@@ -1,0 +1,78 @@
+"""The AVR firmware's timing as a model of cycles, for the designer and the benchmarks.
+
+The constants are what the firmware's hand-written loops execute (counted by instruction, and
+measured in simavr by ``bench/firmware_cycles.py``: 8 ESAs x 32 states, 16 sensors: estimate
+2 469, kernel 6 763, the rest of the step 1 051, tick -> last PWM write 10 394 cycles).  The
+designer uses :func:`loop_delay_s` to verify the sampled loop with the delay the board adds:
+a sensor's sample is taken before the tick (the ADC sequence runs in the idle end of the
+previous period, hal/avr/hal.c ADC_LEAD), and u = -K x reaches the bridges when the step has
+computed it, then at the next PWM period (the compare registers are double-buffered).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "F_CPU_HZ",
+    "estimator_cycles",
+    "kernel_cycles",
+    "loop_delay_s",
+    "shift_cycles",
+    "step_cycles",
+]
+
+F_CPU_HZ = 16_000_000
+FLOOR_CYCLES_PER_MAC = 8  # also per 16x16 product of the estimator: 4 MUL/MULSU
+KERNEL_CYCLES_PER_MAC = 23
+KERNEL_CYCLES_PER_STATE_AND_GROUP = 5
+KERNEL_CYCLES_PER_STATE_ONCE = 3  # sum_j x'_j, in the first group's pass
+ESTIMATOR_PRODUCTS_PER_SENSOR = 3  # v tsv, r a, r b
+ESTIMATOR_CYCLES_PER_SENSOR = 135  # hal_estimate's common path, the shift by POS_SHIFT apart
+ESTIMATOR_CYCLES_ONCE = 134  # its call, register saves and constant loads
+# the step beside the estimate and the kernel (tick bookkeeping, duty conversion, PWM
+# writes, the kernel's row outputs, telemetry enqueue): 1 051 measured on 8 ESAs
+STEP_REST_CYCLES = 1_100
+# one sensor's slot in the ADC sequence: a conversion (13 ADC clocks of 32 cycles) and the
+# ISR with the UART interrupts nesting in it (hal/avr/hal.c ADC_LEAD)
+ADC_SLOT_CYCLES = 13 * 32 + 400
+WORST_POS_SHIFT = 7  # the slowest count << POS_SHIFT below the byte move (shift_cycles)
+
+
+def shift_cycles(pos_shift: int) -> int:
+    """hal_estimate's count << POS_SHIFT: a byte move from 8, SWAP for 4 bits at once."""
+    if pos_shift >= 8:
+        return 2 + (pos_shift - 8)
+    if pos_shift >= 4:
+        return 6 + 2 * (pos_shift - 4)
+    return 2 * pos_shift
+
+
+def estimator_cycles(n_mass: int, pos_shift: int) -> int:
+    """Cycles of hal_estimate with every sensor inside the window and no clamp."""
+    return n_mass * (ESTIMATOR_CYCLES_PER_SENSOR + shift_cycles(pos_shift)) + ESTIMATOR_CYCLES_ONCE
+
+
+def kernel_cycles(n_active: int, n_x: int) -> int:
+    """Cycles of the firmware's gain kernel loop alone: groups of 4 rows, the last of 2."""
+    rows = n_active + (n_active & 1)
+    groups = rows // 4 + (rows % 4 != 0)
+    return (rows * n_x * KERNEL_CYCLES_PER_MAC
+            + groups * n_x * KERNEL_CYCLES_PER_STATE_AND_GROUP
+            + n_x * KERNEL_CYCLES_PER_STATE_ONCE)
+
+
+def step_cycles(n_active: int, n_x: int, n_mass: int, pos_shift: int = WORST_POS_SHIFT) -> int:
+    """The control step, tick to its last PWM write: estimate, kernel and the rest."""
+    return (estimator_cycles(n_mass, pos_shift) + kernel_cycles(n_active, n_x)
+            + STEP_REST_CYCLES)
+
+
+def loop_delay_s(n_active: int, n_x: int, n_mass: int, pwm_frequency_hz: float) -> float:
+    """Mean time from a sensor's sample to the force it causes, in seconds.
+
+    Sensor i (of n) is sampled (n - i) ADC slots before the tick, (n + 1)/2 slots on
+    average; the step then takes :func:`step_cycles` to write the last compare register,
+    which the PWM takes over at its next period, half of one on average.
+    """
+    mean_age = ADC_SLOT_CYCLES * (n_mass + 1) / 2.0
+    return ((mean_age + step_cycles(n_active, n_x, n_mass)) / F_CPU_HZ
+            + 0.5 / float(pwm_frequency_hz))
