@@ -306,8 +306,9 @@ class SampledCheck:
             f"firmware/timing.py) the sampled loop is unstable (spectral radius "
             f"{self.spectral_radius_delayed:.5f}, {self.spectral_radius:.5f} without it): on "
             "the board the muscle would oscillate until a sensor leaves its window and the "
-            "firmware stops it (`exo pil` shows it). On the paper's network the designs with "
-            "fewer active ESAs (methods B and C) are stable with the delay"
+            "firmware stops it (`exo pil` shows it). The designer does not yet design for the "
+            "delay; on the paper's network the one-ESA designs of methods B and C are stable "
+            "with it"
         )
 
     def to_json(self) -> dict[str, Any]:
