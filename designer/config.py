@@ -229,7 +229,7 @@ class FirmwareConfig(_Section):
     telemetry_decimation: int = Field(5, ge=1, le=255)
     heartbeat_timeout_ms: int = Field(0, ge=0, le=60000)
     estimator: Literal["alpha_beta"] = "alpha_beta"
-    estimator_bandwidth_hz: Positive = 25.0
+    estimator_bandwidth_hz: Positive = 40.0
     pwm_pins: list[int] = Field(default_factory=lambda: [5, 2, 3, 6, 7, 8, 46, 45])
     dir_pins: list[int] = Field(default_factory=lambda: [22, 23, 24, 25, 26, 27, 28, 29])
     enable_pin: int | None = 30

@@ -307,7 +307,8 @@ class SampledCheck:
             f"{self.spectral_radius_delayed:.5f}, {self.spectral_radius:.5f} without it): on "
             "the board the muscle would oscillate until a sensor leaves its window and the "
             "firmware stops it (`exo pil` shows it). The designer does not yet design for the "
-            "delay; on the paper's network the one-ESA designs of methods B and C are stable "
+            "delay; a faster estimator shortens the loop's lag: on the paper's network raising "
+            "firmware.estimator_bandwidth_hz from 25 to 40 Hz made every example design stable "
             "with it"
         )
 

@@ -111,12 +111,28 @@ def test_design_method_a_on_the_default(tmp_path: Path) -> None:
     assert doc["overrides"] == {"design.method": "A", "design.alpha": 0.1}
     # number_format = "fixed": the sampled loop was verified with the firmware's int16 gains
     assert doc["verification"]["sampled"]["gains"].startswith("the firmware's int16 gains")
-    # all 8 ESAs: the board's ~1.1 ms loop delay (firmware/timing.py) destabilises the
-    # sampled loop, as PIL shows (positions grow until a sensor fault at ~0.2 s); it is
-    # reported at once, in the record and the report
+    # all 8 ESAs with the default 40 Hz estimator: stable with the board's ~1.1 ms loop
+    # delay (firmware/timing.py) too
     smp = doc["verification"]["sampled"]
     assert 0.9e-3 < smp["loop_delay_s"] < 1.3e-3 and smp["spectral_radius"] < 1
-    assert smp["spectral_radius_delayed"] > 1 and "unstable" in smp["delay_warning"]
+    assert smp["spectral_radius_delayed"] < 1 and smp["delay_warning"] is None
+    assert "WARNING" not in proc.stderr
+
+
+def test_a_design_unstable_with_the_boards_loop_delay_is_reported(tmp_path: Path) -> None:
+    """The 25 Hz estimator of sessions 1-2: all 8 ESAs are stable in the undelayed sampled
+    loop but not with the board's delay, as PIL showed (positions grew until a sensor fault
+    at 0.21 s); said at once on stderr, in design.json and in the report."""
+    cfg = tmp_path / "bw25.toml"
+    cfg.write_text(default_config_text().replace("estimator_bandwidth_hz = 40.0",
+                                                 "estimator_bandwidth_hz = 25.0"))
+    out = tmp_path / "bw25"
+    proc = _exo(["design", str(cfg), "--method", "A", "--alpha", "0.1", "--out", str(out)],
+                tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    smp = json.loads((out / "design.json").read_text())["verification"]["sampled"]
+    assert smp["spectral_radius"] < 1 < smp["spectral_radius_delayed"]
+    assert "unstable" in smp["delay_warning"]
     assert "WARNING: with the board's loop delay" in proc.stderr
     assert "**Warning:** with the board's loop delay" in (out / "report.md").read_text()
 

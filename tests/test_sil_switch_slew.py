@@ -22,7 +22,7 @@ import pytest
 from firmware.codegen import codegen
 from firmware.design_io import canonical_hash
 from firmware.quantise import FORCE_LIMIT
-from firmware.testing import fixture_design, write_fixture
+from firmware.testing import fixture_design, variant_config, write_fixture
 from hil.build import build_sil
 from hil.design_file import load_design
 from hil.lockstep import Lockstep, Scenario
@@ -33,7 +33,11 @@ SWITCH_TICKS = [250, 500]  # the ticks that first apply the next period's gains
 
 
 def _doc(jump_n: float | None) -> dict[str, Any]:
-    doc = fixture_design(gammas=GAMMAS)
+    # the LQR fixture with the 25 Hz estimator its slew calibration was measured with: at the
+    # default 40 Hz its faster velocity estimate keeps u moving by more than the slew for 41
+    # ticks after a switch (the limit's time is 40) -- a property of this uncertified gain,
+    # not of the limit the test is about
+    doc = fixture_design(*variant_config(estimator_bandwidth_hz=25.0), gammas=GAMMAS)
     doc["schedule"]["dwell_s"] = [0.5, 0.5]
     if jump_n is not None:
         doc["verification"]["switching"] = {
