@@ -286,9 +286,6 @@ def run_design(
         for j, p in enumerate(periods)
     ]
     require_passed(run.verification)
-    if progress is not None:
-        for w in dict.fromkeys(w for v in run.verification if (w := v.sampled.delay_warning)):
-            progress(f"WARNING: {w}")
     run.details = {**run.details, "firmware_gains": fw_note}
     run.wall_s = time.perf_counter() - t0
     run.doc = _document(run)

@@ -356,9 +356,6 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
             "`[firmware.adc]` (metres_per_count).",
             "",
         ]
-    warnings = [w for v in ver.get("periods", [ver]) if (w := v["sampled"].get("delay_warning"))]
-    if warnings:
-        out += ["**Warning:** " + w for w in dict.fromkeys(warnings)] + [""]
     if ver.get("reasons"):
         out += ["Failures:", ""] + [f"- {r}" for r in ver["reasons"]] + [""]
     out += ["## Solver records", ""]

@@ -292,11 +292,12 @@ class SampledCheck:
     spectral_radius_delayed: float = float("nan")
 
     @property
-    def delay_warning(self) -> str | None:
-        """Why the loop as the board runs it (with its delay) would not be stable, or None.
+    def delay_failure(self) -> str | None:
+        """Why the loop as the board runs it (with its delay) is not stable, or None.
 
-        Reported, not a failure: the design does not yet account for the delay (the
-        certificate is for the undelayed loop), and a refusal would leave no design to fix.
+        A failure like the undelayed loop's: the board runs the delayed one.  The designer
+        does not design for the delay (the certificate is for the undelayed loop), so the
+        remedy is in the configuration.
         """
         if not self.spectral_radius_delayed >= 1.0:
             return None
@@ -305,17 +306,13 @@ class SampledCheck:
             f"mean age at the tick plus the step until the PWM takes the new duty, "
             f"firmware/timing.py) the sampled loop is unstable (spectral radius "
             f"{self.spectral_radius_delayed:.5f}, {self.spectral_radius:.5f} without it): on "
-            "the board the muscle would oscillate until a sensor leaves its window and the "
-            "firmware stops it (`exo pil` shows it). The designer does not yet design for the "
-            "delay; a faster estimator shortens the loop's lag: on the paper's network raising "
-            "firmware.estimator_bandwidth_hz from 25 to 40 Hz made every example design stable "
-            "with it"
+            "the board the muscle would oscillate until a sensor leaves its window. A faster "
+            "estimator shortens the loop's lag: raise firmware.estimator_bandwidth_hz (on the "
+            "paper's network 25 Hz fails for all 8 ESAs, 40 Hz passes every example design)"
         )
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["delay_warning"] = self.delay_warning
-        return out
+        return asdict(self)
 
 
 def check_sampled(
@@ -373,7 +370,8 @@ def check_sampled(
     a = fw.adc
     adc_range = min(a.zero_count - a.valid_min_count, a.valid_max_count - a.zero_count)
     adc_range *= a.metres_per_count
-    ok = radius < 1 and margin >= -tol
+    # the delayed loop is judged where the firmware's timing model applies (not NaN)
+    ok = radius < 1 and margin >= -tol and not radius_delayed >= 1.0
     if judged:
         ok = ok and mu_sat <= mu * (1 + tol)
     check = SampledCheck(
@@ -432,6 +430,8 @@ class PeriodVerification:
             )
         if not c.max_u_norm <= c.u_max * (1 + BOUND_TOL):
             out.append(f"simulated max ||u(t)|| = {c.max_u_norm:.4g} exceeds u_max = {c.u_max}")
+        if s.delay_failure is not None and s.spectral_radius < 1:
+            out.append(s.delay_failure)
         if not s.spectral_radius < 1:
             out.append(
                 f"the sampled loop at {s.rate_hz:g} Hz with the estimator is unstable "

@@ -115,26 +115,24 @@ def test_design_method_a_on_the_default(tmp_path: Path) -> None:
     # delay (firmware/timing.py) too
     smp = doc["verification"]["sampled"]
     assert 0.9e-3 < smp["loop_delay_s"] < 1.3e-3 and smp["spectral_radius"] < 1
-    assert smp["spectral_radius_delayed"] < 1 and smp["delay_warning"] is None
-    assert "WARNING" not in proc.stderr
+    assert smp["spectral_radius_delayed"] < 1
 
 
-def test_a_design_unstable_with_the_boards_loop_delay_is_reported(tmp_path: Path) -> None:
+def test_a_design_unstable_with_the_boards_loop_delay_is_not_written(tmp_path: Path) -> None:
     """The 25 Hz estimator of sessions 1-2: all 8 ESAs are stable in the undelayed sampled
     loop but not with the board's delay, as PIL showed (positions grew until a sensor fault
-    at 0.21 s); said at once on stderr, in design.json and in the report."""
+    at 0.21 s): verification fails, saying why and what to change, and nothing is written."""
     cfg = tmp_path / "bw25.toml"
     cfg.write_text(default_config_text().replace("estimator_bandwidth_hz = 40.0",
                                                  "estimator_bandwidth_hz = 25.0"))
     out = tmp_path / "bw25"
     proc = _exo(["design", str(cfg), "--method", "A", "--alpha", "0.1", "--out", str(out)],
                 tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    smp = json.loads((out / "design.json").read_text())["verification"]["sampled"]
-    assert smp["spectral_radius"] < 1 < smp["spectral_radius_delayed"]
-    assert "unstable" in smp["delay_warning"]
-    assert "WARNING: with the board's loop delay" in proc.stderr
-    assert "**Warning:** with the board's loop delay" in (out / "report.md").read_text()
+    assert proc.returncode == 1, proc.stderr
+    assert "failed verification" in proc.stderr
+    assert "with the board's loop delay of 1.0" in proc.stderr and "unstable" in proc.stderr
+    assert "firmware.estimator_bandwidth_hz" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (out / "design.json").exists()
 
 
 def test_a_network_larger_than_one_board_is_designed_and_recorded(tmp_path: Path) -> None:
@@ -169,8 +167,7 @@ def test_design_default_method_c(tmp_path: Path) -> None:
     assert p0["bounds"]["gap"] == 0  # proven
     # one ESA: stable with the board's loop delay too, and nothing to warn about
     smp = doc["verification"]["sampled"]
-    assert smp["spectral_radius_delayed"] < 1 and smp["delay_warning"] is None
-    assert "WARNING" not in proc.stderr
+    assert smp["spectral_radius_delayed"] < 1
 
 
 def test_damaged_esas_stay_off_and_the_old_output_is_replaced(tmp_path: Path) -> None:
