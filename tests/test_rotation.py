@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from test_rotation_search import small_rotation_cfg  # the same 4-ESA rotation config
 
-from designer.config import ThermalConfig, builtin_config_text, parse_config
+from designer.config import ThermalConfig
 from designer.exceptions import ConfigError, InfeasibleDesign
 from designer.model import build_model
 from designer.rotation import Candidate, design_rotation, schedule_feasible, schedule_milp
@@ -18,16 +19,6 @@ from designer.thermal import periodic_temperatures, step_response
 
 TH = ThermalConfig(coil_resistance_ohm=5.4, thermal_resistance_K_per_W=20.0,
                    thermal_capacitance_J_per_K=3.0, ambient_C=25.0, limit_C=80.0)
-
-
-def _small_cfg(**replace: str):
-    txt = (builtin_config_text("rotation").replace("esas_per_fibre = 8", "esas_per_fibre = 4")
-           .replace("count = 4", "count = 3").replace("max_active = 3", "max_active = 2")
-           .replace("min_rest = 2", "min_rest = 1").replace("length_s = 40.0", "length_s = 60.0"))
-    for old, new in replace.items():
-        assert old in txt, old
-        txt = txt.replace(old, new)
-    return parse_config(txt, "small-rotation")
 
 
 # ------------------------------------------------------------------ thermal model
@@ -81,7 +72,7 @@ def _cands(rng: np.random.Generator, n: int, m: int) -> list[Candidate]:
     {"[periods]": "[periods]\nforced_on = [[], [4]]"},
 ])
 def test_milp_equals_enumeration_for_each_constraint_kind(constraint):
-    cfg = _small_cfg(**constraint)
+    cfg = small_rotation_cfg(**constraint)
     rng = np.random.default_rng(abs(hash(tuple(constraint.items()))) % 2**32)
     for _trial in range(3):
         cands = _cands(rng, 4, 9)
@@ -99,7 +90,7 @@ def test_milp_equals_enumeration_for_each_constraint_kind(constraint):
 
 
 def test_no_good_cut_excludes_exactly_that_schedule():
-    cfg = _small_cfg()
+    cfg = small_rotation_cfg()
     cands = _cands(np.random.default_rng(3), 4, 8)
     first = schedule_milp(cands, cfg, 4)
     assert first is not None
@@ -127,7 +118,7 @@ def test_switching_check_catches_a_schedule_built_to_fail():
 
 
 def test_switched_bound_holds_on_a_real_schedule():
-    cfg = _small_cfg()
+    cfg = small_rotation_cfg()
     model = build_model(cfg)
     result = design_rotation(model, cfg)
     assert result.proven and result.gap == pytest.approx(0.0, abs=1e-9)
@@ -154,13 +145,13 @@ def test_switched_bound_holds_on_a_real_schedule():
 ])
 def test_bad_rotation_config_names_the_field(replace, field):
     with pytest.raises(ConfigError, match=field):
-        _small_cfg(**replace)
+        small_rotation_cfg(**replace)
 
 
 def test_impossible_request_names_the_failing_constraint():
     # 3 periods, two ESAs per period, at most one period on in a row and a rest of two:
     # every ESA is on at most once per cycle, 4 slots for the 6 needed.
-    cfg = _small_cfg(**{"max_consecutive_on = 2": "max_consecutive_on = 1",
+    cfg = small_rotation_cfg(**{"max_consecutive_on = 2": "max_consecutive_on = 1",
                         "min_rest = 1": "min_rest = 2"})
     with pytest.raises(InfeasibleDesign, match="no cyclic schedule") as err:
         design_rotation(build_model(cfg), cfg)
@@ -168,6 +159,6 @@ def test_impossible_request_names_the_failing_constraint():
 
 
 def test_too_many_damaged_is_a_clear_error():
-    cfg = _small_cfg(**{"[periods]": "[periods]\ndamaged = [1, 2, 3]"})
+    cfg = small_rotation_cfg(**{"[periods]": "[periods]\ndamaged = [1, 2, 3]"})
     with pytest.raises(InfeasibleDesign, match="min_active"):
         design_rotation(build_model(cfg), cfg)

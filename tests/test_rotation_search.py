@@ -21,7 +21,7 @@ from designer.rotation import Candidate, _heat_of, design_rotation
 from designer.schedule import schedule_feasible, schedule_milp, unseen_threshold
 
 
-def _small_text(**replace: str) -> str:
+def small_rotation_text(**replace: str) -> str:
     """A chain of 4 ESAs, 3 periods of 60 s, 2 ESAs a period (small SDPs: 8 states)."""
     txt = (builtin_config_text("rotation").replace("esas_per_fibre = 8", "esas_per_fibre = 4")
            .replace("count = 4", "count = 3").replace("max_active = 3", "max_active = 2")
@@ -32,8 +32,8 @@ def _small_text(**replace: str) -> str:
     return txt
 
 
-def _small_cfg(**replace: str):
-    return parse_config(_small_text(**replace), "small-rotation")
+def small_rotation_cfg(**replace: str):
+    return parse_config(small_rotation_text(**replace), "small-rotation")
 
 
 def _enumerated_optimum(cfg) -> tuple[float, list[list[int]]]:
@@ -74,7 +74,7 @@ def _random_cands(rng: np.random.Generator, n: int, m: int) -> list[Candidate]:
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_threshold_is_the_least_cost_an_unseen_selection_cannot_beat(seed):
-    cfg = _small_cfg()
+    cfg = small_rotation_cfg()
     cands = _random_cands(np.random.default_rng(seed), 4, 8)
     best = schedule_milp(cands, cfg, 4)
     assert best is not None
@@ -90,7 +90,7 @@ def test_threshold_is_the_least_cost_an_unseen_selection_cannot_beat(seed):
 # ------------------------------------------------------------------ the search
 @pytest.mark.parametrize("replace", [{}, {"[periods]": "[periods]\ndamaged = [4]"}])
 def test_search_finds_the_enumerated_optimum(replace):
-    cfg = _small_cfg(**replace)
+    cfg = small_rotation_cfg(**replace)
     res = design_rotation(build_model(cfg), cfg)
     best, sel = _enumerated_optimum(cfg)
     assert res.proven
@@ -102,7 +102,7 @@ def test_search_finds_the_enumerated_optimum(replace):
 
 
 def test_known_evaluations_are_not_solved_again():
-    cfg = _small_cfg()
+    cfg = small_rotation_cfg()
     model = build_model(cfg)
     first = design_rotation(model, cfg)
     assert first.sdps > 0
@@ -114,7 +114,7 @@ def test_known_evaluations_are_not_solved_again():
 
 
 def test_selections_no_period_admits_get_no_sdp():
-    cfg = _small_cfg(**{"[periods]": "[periods]\nforced_off = [[1], [1], [1]]"})
+    cfg = small_rotation_cfg(**{"[periods]": "[periods]\nforced_off = [[1], [1], [1]]"})
     res = design_rotation(build_model(cfg), cfg)
     leaves = [ev.inputs for ev in res.evaluations if ev.inputs == ev.disturbed]
     assert leaves and not any(S & 1 for S in leaves)
@@ -123,10 +123,10 @@ def test_selections_no_period_admits_get_no_sdp():
 
 # ------------------------------------------------------------------ damage
 def test_damaged_rotation_reports_the_loss_against_the_intact_rotation():
-    cfg = _small_cfg(**{"[periods]": "[periods]\ndamaged = [4]"})
-    run = run_design(cfg, _small_text(**{"[periods]": "[periods]\ndamaged = [4]"}))
+    cfg = small_rotation_cfg(**{"[periods]": "[periods]\ndamaged = [4]"})
+    run = run_design(cfg, small_rotation_text(**{"[periods]": "[periods]\ndamaged = [4]"}))
     dmg = run.details["damage"]
-    intact_cfg = _small_cfg()
+    intact_cfg = small_rotation_cfg()
     intact = design_rotation(build_model(intact_cfg), intact_cfg)
     assert dmg["damaged"] == [4]
     assert dmg["cost_undamaged"] == pytest.approx(intact.cost, rel=1e-6)
@@ -144,7 +144,7 @@ def test_damaged_rotation_reports_the_loss_against_the_intact_rotation():
 
 def test_damage_that_breaks_a_cross_period_constraint_names_it_without_an_sdp():
     # ESAs 1 and 2 left, two a period: both on in every period, more than two in a row
-    cfg = _small_cfg(**{"[periods]": "[periods]\ndamaged = [3, 4]"})
+    cfg = small_rotation_cfg(**{"[periods]": "[periods]\ndamaged = [3, 4]"})
     with pytest.raises(InfeasibleDesign, match="max_consecutive_on") as err:
         design_rotation(build_model(cfg), cfg)
     assert "[3, 4]" in str(err.value)
@@ -152,7 +152,7 @@ def test_damage_that_breaks_a_cross_period_constraint_names_it_without_an_sdp():
 
 def test_cli_damaged_rotation(tmp_path):
     cfg_path = tmp_path / "muscle.toml"
-    cfg_path.write_text(_small_text())
+    cfg_path.write_text(small_rotation_text())
     proc = subprocess.run(
         [sys.executable, "-m", "designer.cli", "design", str(cfg_path), "--damaged", "4",
          "--out", str(tmp_path / "out"), "--json"],
