@@ -306,10 +306,10 @@ def _firmware_gains(run: DesignRun) -> tuple[list[Any] | None, str]:
     """
     if run.cfg.firmware.number_format != "fixed":
         return None, "float gains (the designer's K)"
-    from firmware.design_io import MAX_ESAS, MAX_STATES, parse_design
+    from firmware.design_io import MAX_ESAS, MAX_STATES, fits_one_board, parse_design
     from firmware.quantise import quantise
 
-    if run.model.n_x > MAX_STATES or run.model.n_u > MAX_ESAS:
+    if not fits_one_board(run.model.n_x, run.model.n_u):
         # a network larger than one board holds is still designed and recorded; it only
         # cannot be flashed, and `exo codegen` says so
         return None, (f"the designer's gains: {run.model.n_x} states and {run.model.n_u} ESAs "

@@ -399,11 +399,10 @@ def check_sampled(
 
 def _board_loop_delay(model: Model, cfg: Config, g: Any) -> float:
     """The firmware's sample-to-force delay for this design, NaN where it has no model."""
-    from firmware.design_io import MAX_ESAS, MAX_STATES
+    from firmware.design_io import fits_one_board
     from firmware.timing import loop_delay_s
 
-    if (cfg.firmware.number_format != "fixed" or model.n_x > MAX_STATES
-            or model.n_u > MAX_ESAS):
+    if cfg.firmware.number_format != "fixed" or not fits_one_board(model.n_x, model.n_u):
         return float("nan")
     return loop_delay_s(int(np.count_nonzero(g)), model.n_x, model.n_mass,
                         cfg.firmware.pwm_frequency_hz)

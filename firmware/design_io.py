@@ -27,6 +27,7 @@ __all__ = [
     "DesignError",
     "FirmwareDesign",
     "canonical_hash",
+    "fits_one_board",
     "load_design",
     "parse_design",
 ]
@@ -35,6 +36,11 @@ SCHEMA_VERSION = 1
 # What one ATmega2560 build holds (DESIGN.md budgets: 8 KB SRAM, 16 ADC channels)
 MAX_STATES = 32
 MAX_ESAS = 9
+
+
+def fits_one_board(n_x: int, n_u: int) -> bool:
+    """Whether one ATmega2560 build holds a network of n_x states and n_u ESAs."""
+    return n_x <= MAX_STATES and n_u <= MAX_ESAS
 MAX_MASSES = 16
 _REDO = "re-run `exo design` to write a complete design.json"
 _BROKEN = "the design is broken; re-run `exo design`"
