@@ -656,6 +656,17 @@ class SelectionSearch:
                 cheap, _ = self.node_lower(cL, cU, k)
                 push(max(lb, cheap), cL, cU, False)
 
+    def unsearched_row(self, k: int) -> RowOutcome:
+        """Row k as far as the memo knows it, without a search: its best memoised selection
+        and the bound node_lower gives the whole row; proven when that bound meets the
+        selection (as for the row of every available ESA once its SDP is solved)."""
+        lb, _ = self.node_lower(self.required, self.allowed, k)
+        best = self.best_known(k)
+        if best is not None and k == self.allowed.bit_count():
+            lb = max(lb, best.lower)  # the row's only selection: its own bound
+        met = best is not None and lb >= best.mu * (1.0 - 2.0 * REL_TOL)
+        return RowOutcome(k, best, lb, met, 0, 0)
+
     # ------------------------------------------------------------------ time-limited starts
     def _anytime_start(self, ks: list[int], incumbents: bool) -> None:
         """Under a time limit, bounds and selections for every row before any row's search.
@@ -760,8 +771,7 @@ class SelectionSearch:
             if not r.proven:
                 # the rows not searched bound the optimum too: by the memo, or by weight k
                 for k2 in ks[ks.index(k) + 1:]:
-                    lower = min(lower, self.node_lower(self.required, self.allowed, k2)[0]
-                                + weight * k2)
+                    lower = min(lower, self.unsearched_row(k2).lower + weight * k2)
                 break
         return best, rows, min(lower, best_obj)
 

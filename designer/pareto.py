@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from designer.bnb import REL_TOL, Progress, RowOutcome, build_search, mask_to_gamma
+from designer.bnb import Progress, build_search, mask_to_gamma
 from designer.model import Model
 from designer.parallel import ProblemPool
 
@@ -127,14 +127,8 @@ def pareto_front(
         if r is None:
             if k > search.allowed.bit_count():
                 continue
-            # not reached: the memo still bounds it, and may hold a selection of this size;
-            # the bound can meet that selection (a row of one selection: k = every ESA)
-            lb, _ = search.node_lower(search.required, search.allowed, k)
-            best = search.best_known(k)
-            if best is not None and k == search.allowed.bit_count():
-                lb = max(lb, best.lower)
-            met = best is not None and lb >= best.mu * (1.0 - 2.0 * REL_TOL)
-            r = RowOutcome(k, best, lb, met, 0, 0)
+            # not reached: the memo still bounds it, and may hold a selection of this size
+            r = search.unsearched_row(k)
         best = r.best
         rows.append(ParetoRow(
             k=k, mu=best.mu if best else math.inf,
