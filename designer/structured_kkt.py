@@ -229,7 +229,7 @@ def kron_schur_kktsolver(
     def factor(W: dict[str, Any]) -> Callable[[Any, Any, Any], None]:
         rti = [np.array(r) for r in W["rti"]]
         Vs = [R @ R.T for R in rti]
-        solve_h = _factorise(lambda: builder.build(rti, out=buffer))
+        solve_h = _factorise(builder.build(rti, out=buffer))
 
         def solve(x: Any, y: Any, z: Any) -> None:
             zbuf, xbuf = _view(z), _view(x)
@@ -264,8 +264,8 @@ def _sym_from_lower(v: Array, k: int) -> Array:
     return L + np.tril(M, -1).T
 
 
-def _factorise(build: Callable[[], Array]) -> Callable[[Array], Array]:
-    """A solver for H u = r by the Cholesky of H = build() (lower triangle read), in place.
+def _factorise(H: Array) -> Callable[[Array], Array]:
+    """A solver for H u = r by the Cholesky of H (lower triangle read), in place.
 
     In place because at 128 states H alone is 1.2 GB and a copy of it was a fifth of the
     measured 6 GB peak: H is C-ordered with its lower triangle filled, so H.T is the same
@@ -278,7 +278,6 @@ def _factorise(build: Callable[[], Array]) -> Callable[[Array], Array]:
     still stalled for 60 iterations (18 s); stopping: 27-35 iterations, 3.3-4.6 s, and the
     same point the others passed through.  On the 8-ESA chain H never became indefinite.
     """
-    H = build()
     try:
         chol = sla.cho_factor(H.T, lower=False, overwrite_a=True, check_finite=False)
     except np.linalg.LinAlgError as exc:
