@@ -2,6 +2,10 @@
 
     .venv/bin/python bench/firmware_cycles.py [DESIGN.json] [--duration 60] [--substeps 4]
 
+Without a design it runs the firmware's fixture design (8 ESAs x 32 states, all driven) twice,
+with 16-bit and with 8-bit gains (``[firmware] gain_bits``), and prints the two side by side
+with their ratio; with a design, that design in the gain word it was designed for.
+
 Runs the design's AVR build (``make avr PIL=1``) for the whole scenario and prints: cycles
 per control step (``exo_app_tick``, entry to return, interrupts inside it included) min /
 median / max, the CPU load at the control rate, the tick -> last PWM write latency, the
@@ -18,14 +22,15 @@ step, from the state the step left).  Its arithmetic is:
 
 * the alpha-beta estimator (``hal_estimate``), ``n_mass`` sensors of three rounding 16x16
   products each, round(s k / 2^16): the prediction v tsv and the corrections r a, r b;
-* the gain product (``hal_gain_rows``), ``n_active x n_x`` multiply-accumulates of a 16-bit
-  gain by a 16-bit state into 32 bits.
+* the gain product (``hal_gain_rows``), ``n_active x n_x`` multiply-accumulates of a gain
+  (16-bit, or an 8-bit mantissa) by a 16-bit state into 32 bits.
 
 On the ATmega2560 a 16x16 product takes four hardware multiplies (MUL, MULSU), 2 cycles
 each:
 
-* floor: (MACs + 3 n_mass) x 8 cycles, the multiplies alone (operands already in
-  registers, additions free) -- no implementation of this arithmetic can be faster;
+* floor: MACs x 8 cycles with 16-bit gains (4 MUL/MULSU), x 4 with 8-bit ones (2 MUL), plus
+  3 n_mass x 8 for the estimator: the multiplies alone (operands already in registers,
+  additions free) -- no implementation of this arithmetic can be faster;
 * kernel: MACs x 23 cycles + 5 cycles per state and group of 4 (or 2) rows + 3 per state
   once, what the firmware's ``hal_gain_rows`` loop executes: the 8 of the multiplies, 1 MOVW
   + 10 single-cycle ADD/ADC (the non-overlapping kl*xl and kh*xh added as one 32-bit word;
@@ -38,6 +43,10 @@ each:
   the loop, each row's shift, clamp and negation take ~29 cycles more when every period has
   the same shift (unrolled), ~40 when the shifts differ but lie in 8..15 (a rotation
   design: the byte shift, EXO_K_SHIFT_8_15), ~66 otherwise;
+* kernel, 8-bit gains: per MAC 1 LD of the offset mantissa k' = m + 128, MUL k' x'l and MUL
+  k' x'h with their adds into the 32-bit accumulator; the velocity half weighted by 2^e
+  (shifting the accumulators once between the halves); constants in
+  firmware/timing.KERNEL_CYCLES;
 * estimator: per sensor what ``hal_estimate`` executes for a sensor inside the window with
   no clamp: 3 x 20 cycles of products (4 multiplies, 9 adds, the rounding bit's 3), 2 x 12
   cycles of saturating adds on the position limits (add, overflow test, two compares
@@ -67,77 +76,66 @@ from firmware.timing import (  # noqa: E402
     ESTIMATOR_CYCLES_PER_SENSOR,
     ESTIMATOR_PRODUCTS_PER_SENSOR,
     FLOOR_CYCLES_PER_MAC,
-    KERNEL_CYCLES_PER_MAC,
-    KERNEL_CYCLES_PER_STATE_AND_GROUP,
-    KERNEL_CYCLES_PER_STATE_ONCE,
+    KERNEL_CYCLES,
     estimator_cycles,
     kernel_cycles,
     shift_cycles,
+    step_budget_cycles,
 )
-from hil.pil.commands import STEP_BUDGET_CYCLES, timing_summary  # noqa: E402
-from hil.pil.run import PilOptions, run_pil  # noqa: E402
+from hil.pil.commands import timing_summary  # noqa: E402
+from hil.pil.run import PilOptions, PilResult, run_pil  # noqa: E402
 
 STEP_PARTS = {"estimate": ("hal_estimate",), "u = -K x kernel": ("hal_gain_rows",)}
 VECTOR_NAMES = {17: "TIMER1_COMPA (tick)", 18: "TIMER1_COMPB", 25: "USART0_RX",
                 26: "USART0_UDRE", 27: "USART0_TX", 29: "ADC"}
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("design", nargs="?", type=Path)
-    ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--substeps", type=int, default=4)
-    ap.add_argument("--amplitude", default="config")
-    args = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="exo-bench-") as tmp:
-        design = args.design
-        if design is None:
-            from firmware.testing import write_fixture
-
-            design = write_fixture(Path(tmp) / "design.json")
-        res = run_pil(design, PilOptions(duration_s=args.duration, substeps=args.substeps,
-                                         amplitude=args.amplitude), Path(tmp) / "work")
-        size = res.build.elf.parent / "size.txt"  # avr-size -A of the PIL build
-        sections = dict(re.findall(r"^(\.\w+)\s+(\d+)", size.read_text(), re.M))
+def _report(design: Path, res: PilResult, sections: dict[str, str]) -> int:
+    """Print one run's figures; return its longest step."""
     d, rep = res.design, res.harness
+    fmt = res.build.generated.fmt
+    bits = fmt.gain_bits
+    budget = step_budget_cycles(d.control_rate_hz)
     tm = timing_summary(rep, d.control_rate_hz)
     n_active = max(int(g.sum()) for g in d.gammas)
     macs = n_active * d.n_x
-    kernel = kernel_cycles(n_active, d.n_x)
-    est_model = estimator_cycles(d.n_mass, res.build.generated.fmt.pos_shift)
-    products = macs + ESTIMATOR_PRODUCTS_PER_SENSOR * d.n_mass
-    floor = products * FLOOR_CYCLES_PER_MAC
+    kernel = kernel_cycles(n_active, d.n_x, bits)
+    est_model = estimator_cycles(d.n_mass, fmt.pos_shift)
+    mac_floor = FLOOR_CYCLES_PER_MAC * (1 if bits == 16 else 0.5)
+    floor = int(macs * mac_floor
+                + ESTIMATOR_PRODUCTS_PER_SENSOR * d.n_mass * FLOOR_CYCLES_PER_MAC)
     period = rep["f_cpu"] / d.control_rate_hz
     s = tm["step_cycles"]
+    per_mac, per_group, per_state, per_row = KERNEL_CYCLES[bits]
     print(f"design {design} ({d.n_x} states, {d.n_u} ESAs, {n_active} active), "
-          f"{d.control_rate_hz} Hz: {period:.0f} cycles per period")
+          f"{d.control_rate_hz} Hz: {period:.0f} cycles per period; {bits}-bit gains "
+          f"({fmt.gain_bits_reason})")
     print(f"simulated {tm['simulated_s']:.2f} s in {tm['wall_s']:.2f} s wall: "
           f"{tm['mcycles_per_s']:.1f} Mcycles/s wall, {tm['mcycles_per_cpu_s']:.1f} Mcycles per "
           f"CPU second ({tm['mcycles_per_s'] / 16:.2f}x real time)")
     print(f"control step exo_app_tick over {s['count']} ticks: min {s['min']}  median "
-          f"{s['median']}  max {s['max']} cycles  (budget {STEP_BUDGET_CYCLES}: "
-          f"{'ok' if s['max'] <= STEP_BUDGET_CYCLES else 'OVER BUDGET'})")
+          f"{s['median']}  max {s['max']} cycles  (budget {budget}: "
+          f"{'ok' if s['max'] <= budget else 'OVER BUDGET'}, {s['max'] / budget:.3f}x)")
     load = tm["cpu_load_at_rate"]
     print(f"CPU load at {d.control_rate_hz} Hz: mean {100 * load['mean']:.1f} %, median "
           f"{100 * load['median']:.1f} %, worst {100 * load['max']:.1f} % (budget 25 %)")
     print(f"lower bound: {macs} MACs ({n_active} x {d.n_x} gain) + "
           f"{ESTIMATOR_PRODUCTS_PER_SENSOR * d.n_mass} estimator products "
-          f"({ESTIMATOR_PRODUCTS_PER_SENSOR} x {d.n_mass} sensors) = {products} 16x16 products: "
-          f"floor {floor} cycles ({FLOOR_CYCLES_PER_MAC} each, the multiplies alone); the "
-          f"firmware's kernel loop {kernel} cycles ({KERNEL_CYCLES_PER_MAC}/MAC + "
-          f"{KERNEL_CYCLES_PER_STATE_AND_GROUP}/state/group + "
-          f"{KERNEL_CYCLES_PER_STATE_ONCE}/state) and estimator {est_model} cycles "
-          f"({ESTIMATOR_CYCLES_PER_SENSOR} + "
-          f"{shift_cycles(res.build.generated.fmt.pos_shift)}/sensor + "
+          f"({ESTIMATOR_PRODUCTS_PER_SENSOR} x {d.n_mass} sensors): floor {floor} cycles "
+          f"({mac_floor:g} a MAC, {FLOOR_CYCLES_PER_MAC} an estimator product, the multiplies "
+          f"alone); the firmware's kernel loop {kernel} cycles ({per_mac}/MAC + "
+          f"{per_group}/state/group + {per_state}/state + {per_row}/row) and estimator "
+          f"{est_model} cycles "
+          f"({ESTIMATOR_CYCLES_PER_SENSOR} + {shift_cycles(fmt.pos_shift)}/sensor + "
           f"{ESTIMATOR_CYCLES_ONCE}): {kernel + est_model} together; the budget allows "
-          f"{STEP_BUDGET_CYCLES / macs:.1f} cycles per MAC for everything")
+          f"{budget / macs:.1f} cycles per MAC for everything")
     prof = {p["function"]: int(p["cycles"]) for p in rep.get("max_step_profile", [])}
     parts = {name: sum(prof.get(f, 0) for f in fns) for name, fns in STEP_PARTS.items()}
     rest = s["max"] - sum(parts.values())
     print(f"the longest step ({s['max']} cycles) in parts: "
           + ", ".join(f"{name} {c}" for name, c in parts.items())
           + f", the rest (tick bookkeeping, duty conversion, PWM writes, telemetry enqueue) "
-          f"{rest}; {s['max'] - STEP_BUDGET_CYCLES:+d} against the budget, "
+          f"{rest}; {s['max'] - budget:+d} against the budget, "
           f"{s['max'] / floor:.1f}x the floor")
     a = tm["actuation_latency_cycles"]
     print(f"tick -> last PWM compare write: min {a['min']}  median {a['median']}  max {a['max']} "
@@ -163,7 +161,42 @@ def main() -> int:
     print(f"the longest step ({s['max']} cycles) by function:")
     for p in tm["max_step_profile"]:
         print(f"  {p['cycles']:>9}  {p['function']}")
-    return 0 if s["max"] <= STEP_BUDGET_CYCLES else 1
+    return int(s["max"])
+
+
+def _run(design: Path, args: argparse.Namespace, work: Path) -> tuple[PilResult, dict[str, str]]:
+    res = run_pil(design, PilOptions(duration_s=args.duration, substeps=args.substeps,
+                                     amplitude=args.amplitude), work)
+    size = res.build.elf.parent / "size.txt"  # avr-size -A of the PIL build
+    return res, dict(re.findall(r"^(\.\w+)\s+(\d+)", size.read_text(), re.M))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("design", nargs="?", type=Path)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--substeps", type=int, default=4)
+    ap.add_argument("--amplitude", default="config")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="exo-bench-") as tmp:
+        if args.design is not None:
+            res, sections = _run(args.design, args, Path(tmp) / "work")
+            step = _report(args.design, res, sections)
+            return 0 if step <= step_budget_cycles(res.design.control_rate_hz) else 1
+        from firmware.testing import fixture_design, variant_config, write_fixture
+
+        steps = {}
+        for bits in (16, 8):
+            design = write_fixture(Path(tmp) / f"design{bits}.json",
+                                   fixture_design(*variant_config(gain_bits=bits)))
+            res, sections = _run(design, args, Path(tmp) / f"work{bits}")
+            steps[bits] = _report(design, res, sections)
+            print()
+        budget = step_budget_cycles(res.design.control_rate_hz)
+        print(f"side by side: longest step {steps[16]} cycles with 16-bit gains, {steps[8]} "
+              f"with 8-bit: {steps[8] / steps[16]:.3f}x; budget {budget}: 16-bit "
+              f"{steps[16] / budget:.3f}x, 8-bit {steps[8] / budget:.3f}x")
+        return 0 if steps[8] <= budget else 1
 
 
 if __name__ == "__main__":

@@ -134,9 +134,12 @@ def _cmd_design(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s, sort_keys=True))
     else:
+        fg = s["firmware_gains"]
+        fw = ("" if fg is None else
+              f", the firmware's {fg['gain_bits']}-bit gains certified at mu = {fg['mu']:.4g}")
         print(f"method {s['method']}: ESAs {s['active_esas']}, alpha = {s['alpha']:.4g}, "
-              f"mu = {s['mu']:.4g} (mu^2 = {s['mu2']:.4g}), verified; hash {s['hash'][:16]}; "
-              f"{out_dir}")
+              f"mu = {s['mu']:.4g} (mu^2 = {s['mu2']:.4g}){fw}, verified; hash "
+              f"{s['hash'][:16]}; {out_dir}")
     return 0
 
 

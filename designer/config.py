@@ -217,6 +217,9 @@ class AdcConfig(_Section):
     metres_per_count: Positive = 4e-5
     valid_min_count: int = Field(8, ge=0, le=1023)
     valid_max_count: int = Field(1015, ge=0, le=1023)
+    # a still sensor's noise, RMS counts (designer/noise.py); the default is the 10-bit
+    # quantisation alone, 1/sqrt(12): enter the sensors' measured value
+    noise_counts_rms: Positive = 0.2886751345948129
 
 
 class FirmwareConfig(_Section):
@@ -226,6 +229,9 @@ class FirmwareConfig(_Section):
     pwm_frequency_hz: int = Field(20000, ge=15000, le=100000)
     baud: int = Field(1_000_000, ge=9600)
     number_format: Literal["fixed", "float"] = "fixed"
+    # fixed point's gain word (firmware/quantise.py): "auto" keeps 16 bits while the control
+    # step fits its budget and takes 8 (certified as quantised) when it does not
+    gain_bits: Literal["auto", 8, 16] = "auto"
     telemetry_decimation: int = Field(5, ge=1, le=255)
     heartbeat_timeout_ms: int = Field(0, ge=0, le=60000)
     estimator: Literal["alpha_beta"] = "alpha_beta"

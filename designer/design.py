@@ -273,7 +273,7 @@ def run_design(
         records=[dataclasses.asdict(r) for r in records], curve=curve, details=details,
         overrides=dict(overrides or {}),
     )
-    k_fw, fw_note = _firmware_gains(run)
+    k_fw, gain_bits, fw_note = _firmware_gains(run)
     if progress is not None:
         progress(f"verifying {len(periods)} period(s): certificate, continuous simulation, "
                  f"sampled loop at {cfg.firmware.control_rate_hz} Hz with {fw_note}")
@@ -281,7 +281,7 @@ def run_design(
         verify_period(
             model, cfg, np.asarray(_gamma(p.synthesis)), p.synthesis.P, p.synthesis.K,
             p.synthesis.alpha, mu0_claim=p.synthesis.mu0, mu1_claim=p.synthesis.mu1,
-            K_firmware=None if k_fw is None else k_fw[j],
+            K_firmware=None if k_fw is None else k_fw[j], gain_bits=gain_bits,
         )
         for j, p in enumerate(periods)
     ]
@@ -296,23 +296,25 @@ def run_design(
 _F_CPU_HZ = 16_000_000
 
 
-def _firmware_gains(run: DesignRun) -> tuple[list[Any] | None, str]:
-    """The gains the firmware will store, so the sampled loop is verified with them.
+def _firmware_gains(run: DesignRun) -> tuple[list[Any] | None, int, str]:
+    """The gains the firmware will store, so that they are certified and the sampled loop is
+    verified with them.
 
     With ``number_format = "fixed"`` the firmware's own quantiser (firmware/quantise.py)
-    is run on the design as it will be written, and its int16 tables are read back in SI
-    units; with ``float`` the firmware stores the designer's gains.  Returns the gains
-    (None: the designer's own) and a note for the record.
+    is run on the design as it will be written, in the gain word it chooses
+    (``[firmware] gain_bits``), and its tables are read back in SI units; with ``float`` the
+    firmware stores the designer's gains.  Returns the gains (None: the designer's own), the
+    gain word and a note for the record.
     """
     if run.cfg.firmware.number_format != "fixed":
-        return None, "float gains (the designer's K)"
+        return None, 16, "float gains (the designer's K)"
     from firmware.design_io import MAX_ESAS, MAX_STATES, fits_one_board, parse_design
     from firmware.quantise import quantise
 
     if not fits_one_board(run.model.n_x, run.model.n_u):
         # a network larger than one board holds is still designed and recorded; it only
         # cannot be flashed, and `exo codegen` says so
-        return None, (f"the designer's gains: {run.model.n_x} states and {run.model.n_u} ESAs "
+        return None, 16, (f"the designer's gains: {run.model.n_x} states and {run.model.n_u} ESAs "
                       f"exceed one ATmega2560 build ({MAX_STATES} states, {MAX_ESAS} ESAs), "
                       "so no firmware tables exist for this design")
 
@@ -322,7 +324,9 @@ def _firmware_gains(run: DesignRun) -> tuple[list[Any] | None, str]:
     fmt = quantise(fd, pwm_top)
     gains = [fmt.K_from_int(j) for j in range(len(run.periods))]
     err = max(fmt.K_rel_error)
-    return gains, f"the firmware's int16 gains (max relative error {err:.2e})"
+    word = "int16" if fmt.gain_bits == 16 else f"int8 (velocities x 2^{fmt.K_vel_shift})"
+    return gains, fmt.gain_bits, (f"the firmware's {word} gains (max relative error {err:.2e}; "
+                                  f"{fmt.gain_bits_reason})")
 
 
 def _document(run: DesignRun, verified: bool = True) -> dict[str, Any]:
@@ -432,6 +436,8 @@ def summary(run: DesignRun, out_dir: Path | None) -> dict[str, Any]:
         "verification_passed": run.doc["verification"]["passed"],
         "sampled_spectral_radius": smp["spectral_radius"],
         "mu_sampled": smp["mu_sampled"],
+        # the certificate of the gains the firmware runs (quantised), None for float gains
+        "firmware_gains": run.doc["verification"].get("firmware_gains"),
         "solver_wall_s": sum(r.get("wall_s") or 0.0 for r in run.doc["solver"]),
         "wall_s": run.wall_s,
         **_rotation_summary(run.doc["method_details"]),

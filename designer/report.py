@@ -37,6 +37,37 @@ FIGURES = {
 }
 
 
+def _noise_rows(noise: Mapping[str, Any] | None, adc: Mapping[str, Any]) -> list[list[Any]]:
+    """The sensors' noise through the loop (designer/noise.py), informative."""
+    if noise is None:
+        return []
+    where = (f"with the {1e3 * noise['delay_s']:.2f} ms delay" if noise["delay_s"] > 0
+             else "without delay")
+    return [
+        [f"sensor noise {adc['noise_counts_rms']:g} counts RMS ({_fmt(noise['sensor_rms_m'])} m) "
+         f"-> largest force noise, RMS [N] ({where})",
+         f"{_fmt(noise['max_force_rms_N'])} ({100 * noise['max_force_rms_fraction']:.2g} % of "
+         "the force range)"],
+        ["-> largest velocity-estimate noise, RMS [m/s]",
+         _fmt(noise["max_velocity_estimate_rms_m_s"])],
+        ["-> largest mass position noise, RMS [m]", _fmt(noise["max_position_rms_m"])],
+    ]
+
+
+def _firmware_certificate_rows(ver: Mapping[str, Any]) -> list[list[Any]]:
+    """The quantised gains' own certificate, a row per period (none for float gains)."""
+    per = ver.get("periods") or [ver]
+    rows = []
+    for j, v in enumerate(per):
+        fg = v.get("firmware_gains")
+        if fg is not None:
+            rows.append([f"period {j}: certificate of the firmware's {fg['gain_bits']}-bit "
+                         "gains: mu, ||u|| bound [N]",
+                         f"{_fmt(fg['mu'])}, {_fmt(fg['u_bound'])}"
+                         + ("" if fg["certified"] else " (NOT certified)")])
+    return rows
+
+
 def _fmt(v: Any, digits: int = 4) -> str:
     if v is None:
         return "—"
@@ -315,11 +346,13 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
             ["quantity", "value"],
             [
                 ["gains the loop runs", smp.get("gains")],
+                *_firmware_certificate_rows(ver),
                 ["spectral radius of the augmented loop", f"{smp['spectral_radius']:.8f}"],
                 # None (NaN in the record) where no firmware timing model applies
                 ["the board's loop delay [ms] (sample age + step, firmware/timing.py)",
                  _fmt(None if smp.get("loop_delay_s") is None else 1e3 * smp["loop_delay_s"])],
                 ["spectral radius with that delay", _fmt(smp.get("spectral_radius_delayed"))],
+                *_noise_rows(smp.get("noise"), cfg["firmware"]["adc"]),
                 ["mu_sampled = max ||p_k|| / rho", smp["mu_sampled"]],
                 ["continuous simulation max ||p|| / rho", smp["mu_continuous_sim"]],
                 ["margin 1 - mu_sampled / mu (>= -tolerance passes)", smp["margin"]],

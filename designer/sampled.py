@@ -29,9 +29,11 @@ from designer.model import Model, selection_vector
 from designer.simulate import full_gain, oscillator_system
 
 __all__ = [
+    "LoopMatrices",
     "SampledTrace",
     "augmented_loop",
     "discretise",
+    "loop_matrices",
     "simulate_sampled",
     "spectral_radius",
 ]
@@ -83,13 +85,24 @@ def discretise(A: Array, B: Array, Ts: float) -> tuple[Array, Array]:
     return E[:n, :n], E[:n, n:]
 
 
-def augmented_loop(
-    model: Model, K: object, gamma: object, gains: AlphaBeta, delay_s: float = 0.0
-) -> Array:
-    """The linear sampled loop (no saturation) as one matrix on z_k = [x_k; x̂_{k-1}; v̂_{k-1}].
+@dataclass(frozen=True)
+class LoopMatrices:
+    """The linear sampled loop z_{k+1} = Phi z_k + N n_k, n_k the sensors' measurement noise
+    at tick k (metres), and the estimate e_k = [x̂_k; v̂_k] = E z_k + G n_k it acts on."""
 
-    Its spectral radius decides the stability of the loop the firmware runs.  With
-    ``delay_s`` = tau in (0, Ts] the force computed from the samples of tick k acts from
+    Phi: Array
+    N: Array
+    E: Array
+    G: Array
+    K: Array  # the full n_u x n_x gain, u_k = -K e_k
+
+
+def loop_matrices(
+    model: Model, K: object, gamma: object, gains: AlphaBeta, delay_s: float = 0.0
+) -> LoopMatrices:
+    """The linear sampled loop (no saturation) on z_k = [x_k; x̂_{k-1}; v̂_{k-1}].
+
+    With ``delay_s`` = tau in (0, Ts] the force computed from the samples of tick k acts from
     tau after them (the board's sample age plus its computation, firmware/timing.py), the
     previous force until then, and z_k also holds u_{k-1}: the exact discretisation of the
     split hold, x_{k+1} = e^{A (Ts - tau)} (e^{A tau} x_k + B_tau u_{k-1}) + B_{Ts - tau} u_k.
@@ -101,7 +114,7 @@ def augmented_loop(
         raise ValueError(f"augmented_loop: delay_s = {delay_s} must lie in [0, Ts = {gains.Ts}]")
     F, G = estimator_matrices(n_m, gains)
     Cy = np.hstack([np.eye(n_m), np.zeros((n_m, n_x - n_m))])
-    # estimate after the update: e_k = F e_{k-1} + G Cy x_k ; u_k = -K e_k
+    # estimate after the update: e_k = F e_{k-1} + G (Cy x_k + n_k) ; u_k = -K e_k
     if delay_s == 0.0:
         Ad, Bud = discretise(model.A, model.Bu, gains.Ts)
         n_z = n_x + 2 * n_m
@@ -110,7 +123,8 @@ def augmented_loop(
         Phi = np.zeros((n_z, n_z))
         Phi[:n_x] = np.hstack([Ad, np.zeros((n_x, 2 * n_m))]) + Bud @ U
         Phi[n_x:] = E
-        return Phi
+        N = np.vstack([-Bud @ Kf @ G, G])
+        return LoopMatrices(Phi, N, E, G, Kf)
     A1, B1 = discretise(model.A, model.Bu, delay_s)
     A2, B2 = discretise(model.A, model.Bu, gains.Ts - delay_s)
     n_z = n_x + 2 * n_m + n_u
@@ -120,7 +134,16 @@ def augmented_loop(
     Phi[:n_x] = np.hstack([A2 @ A1, np.zeros((n_x, 2 * n_m)), A2 @ B1]) + B2 @ U
     Phi[n_x:n_x + 2 * n_m] = E
     Phi[n_x + 2 * n_m:] = U
-    return Phi
+    N = np.vstack([-B2 @ Kf @ G, G, -Kf @ G])
+    return LoopMatrices(Phi, N, E, G, Kf)
+
+
+def augmented_loop(
+    model: Model, K: object, gamma: object, gains: AlphaBeta, delay_s: float = 0.0
+) -> Array:
+    """The loop matrix of :func:`loop_matrices`, whose spectral radius decides the stability
+    of the loop the firmware runs."""
+    return loop_matrices(model, K, gamma, gains, delay_s).Phi
 
 
 def spectral_radius(M: Array) -> float:

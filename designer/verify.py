@@ -28,10 +28,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from designer.certificate import lyapunov_for_gain
 from designer.config import Config
 from designer.estimator import AlphaBeta, alpha_beta_gains
 from designer.exceptions import DesignDimension, VerificationFailed
+from designer.lmi import disturbed_channels
 from designer.model import Model, selection_vector
+from designer.noise import NoiseResponse, sensor_noise_response
 from designer.sampled import SampledTrace, augmented_loop, simulate_sampled, spectral_radius
 from designer.simulate import Trace, full_gain, simulate_closed_loop
 
@@ -40,6 +43,7 @@ __all__ = [
     "ContinuousCheck",
     "PeriodVerification",
     "SampledCheck",
+    "certify_firmware_gain",
     "certify_point",
     "check_continuous",
     "check_sampled",
@@ -188,6 +192,38 @@ def certify_point(
     )
 
 
+def certify_firmware_gain(
+    model: Model,
+    gamma: object,
+    P: object,
+    K_firmware: object,
+    alpha: float,
+    *,
+    rho: float,
+    u_max: float,
+) -> Certificate:
+    """The certificate of the gain the firmware stores (quantised), at the design's alpha.
+
+    The designer's P is at the boundary of its LMIs, so a gain moved by quantisation often
+    fails them there (measured: the default design's int16 gain, relative error 4e-4, leaves
+    M with eigenvalue +8e-4); the Lyapunov matrix for the quantised gain itself
+    (:func:`designer.certificate.lyapunov_for_gain`) is the best P for it, with M < 0 by
+    construction.  Both are checked by :func:`certify_point` from (P, K) alone; the holding
+    one with the smaller mu is returned (else the designer's P's, with its reasons).
+    """
+    g = selection_vector(gamma, model.n_u)
+    Kf = full_gain(K_firmware, g, model.n_u, model.n_x)
+    kw = dict(rho=rho, u_max=u_max)
+    first = certify_point(model, g, P, Kf, alpha, **kw)
+    X = lyapunov_for_gain(model, g, disturbed_channels(model, g), alpha, Kf)
+    if X is None:
+        return first
+    second = certify_point(model, g, X, Kf, alpha, **kw)
+    if second.holds and (not first.holds or second.mu < first.mu):
+        return second
+    return first
+
+
 @dataclass(frozen=True)
 class ContinuousCheck:
     """The continuous closed loop: eigenvalues and the paper's disturbance scenario."""
@@ -290,6 +326,9 @@ class SampledCheck:
     # NaN where no firmware model applies (float gains, a network larger than one board)
     loop_delay_s: float = float("nan")
     spectral_radius_delayed: float = float("nan")
+    # informative: the forces' and the estimate's RMS response to the sensors' noise
+    # (designer/noise.py), in the loop with the board's delay where it is modelled
+    noise: NoiseResponse | None = None
 
     @property
     def delay_failure(self) -> str | None:
@@ -325,6 +364,7 @@ def check_sampled(
     *,
     K_firmware: object | None = None,
     gains: AlphaBeta | None = None,
+    gain_bits: int = 16,
 ) -> tuple[SampledCheck, dict[str, SampledTrace]]:
     """Run the sampled loop (designer/sampled.py) and judge it.
 
@@ -332,7 +372,8 @@ def check_sampled(
     loop is unstable, which is not simulated).
 
     ``K_firmware`` is the gain the firmware stores (e.g. quantised by the codegen); the
-    designer's own K when None.
+    designer's own K when None.  ``gain_bits``: its gain word, which sets the step's length
+    and so the board's loop delay.
     """
     g = selection_vector(gamma, model.n_u)
     Kuse = full_gain(K if K_firmware is None else K_firmware, g, model.n_u, model.n_x)
@@ -340,11 +381,14 @@ def check_sampled(
     if gains is None:
         gains = alpha_beta_gains(fw.estimator_bandwidth_hz, fw.control_rate_hz)
     radius = spectral_radius(augmented_loop(model, Kuse, g, gains))
-    delay = _board_loop_delay(model, cfg, g)
+    delay = _board_loop_delay(model, cfg, g, gain_bits)
     radius_delayed = float("nan")
     if delay <= gains.Ts:  # NaN (no model) compares False; beyond Ts the step overruns
         radius_delayed = spectral_radius(augmented_loop(model, Kuse, g, gains, delay_s=delay))
     f_max = cfg.actuator.max_force_N
+    noise = sensor_noise_response(
+        model, Kuse, g, gains, sensor_rms_m=fw.adc.noise_counts_rms * fw.adc.metres_per_count,
+        force_range_N=f_max, delay_s=delay if radius_delayed < 1 else 0.0)
     amp = sim.disturbance_amplitude_N
     tol = sim.sampled_mu_tolerance
     kw = dict(t_end=sim.t_end_s, amplitude=amp, omega=sim.disturbance_omega_rad_s)
@@ -393,11 +437,12 @@ def check_sampled(
         ok=bool(ok),
         loop_delay_s=delay,
         spectral_radius_delayed=radius_delayed,
+        noise=noise,
     )
     return check, traces
 
 
-def _board_loop_delay(model: Model, cfg: Config, g: Any) -> float:
+def _board_loop_delay(model: Model, cfg: Config, g: Any, gain_bits: int) -> float:
     """The firmware's sample-to-force delay for this design, NaN where it has no model."""
     from firmware.design_io import fits_one_board
     from firmware.timing import loop_delay_s
@@ -405,7 +450,7 @@ def _board_loop_delay(model: Model, cfg: Config, g: Any) -> float:
     if cfg.firmware.number_format != "fixed" or not fits_one_board(model.n_x, model.n_u):
         return float("nan")
     return loop_delay_s(int(np.count_nonzero(g)), model.n_x, model.n_mass,
-                        cfg.firmware.pwm_frequency_hz)
+                        cfg.firmware.pwm_frequency_hz, gain_bits)
 
 
 @dataclass(frozen=True)
@@ -416,10 +461,19 @@ class PeriodVerification:
     continuous: ContinuousCheck
     sampled: SampledCheck
     sampled_traces: dict[str, SampledTrace] = field(repr=False, compare=False)
+    # the firmware's quantised gain's own certificate (None: the firmware runs K itself)
+    firmware_certificate: Certificate | None = None
+    gain_bits: int | None = None
 
     @property
     def reasons(self) -> list[str]:
         out = list(self.certificate.reasons)
+        fc = self.firmware_certificate
+        if fc is not None and not fc.holds:
+            fix = ("set [firmware] gain_bits = 16" if self.gain_bits == 8
+                   else "set [firmware] number_format = \"float\"")
+            out.append(f"the firmware's {self.gain_bits}-bit gains lose the certificate ("
+                       + "; ".join(fc.reasons) + f"): {fix}")
         c, s = self.continuous, self.sampled
         if not c.hurwitz:
             out.append(f"the closed loop is not Hurwitz (largest real part {c.max_real_eig:.3g})")
@@ -454,12 +508,16 @@ class PeriodVerification:
         return not self.reasons
 
     def to_json(self) -> dict[str, Any]:
-        c = self.continuous
+        c, fc = self.continuous, self.firmware_certificate
         return {
             "hurwitz": c.hurwitz,
             "max_real_eig": c.max_real_eig,
             "sim": c.to_json(),
             "sampled": self.sampled.to_json(),
+            "firmware_gains": None if fc is None else {
+                "gain_bits": self.gain_bits, "mu": fc.mu, "mu0": fc.mu0, "mu1": fc.mu1,
+                "u_bound": fc.u_bound, "certified": fc.holds,
+            },
             "passed": self.passed,
             "reasons": self.reasons,
         }
@@ -476,8 +534,11 @@ def verify_period(
     mu0_claim: float | None = None,
     mu1_claim: float | None = None,
     K_firmware: object | None = None,
+    gain_bits: int = 16,
 ) -> PeriodVerification:
-    """Certify, simulate and sample one period's design (see the module docstring)."""
+    """Certify, simulate and sample one period's design (see the module docstring); with
+    ``K_firmware`` (the firmware's quantised gain, of ``gain_bits``-bit words) certify that
+    gain as well and run the sampled loop with it."""
     perf = cfg.performance
     cert = certify_point(
         model,
@@ -492,10 +553,14 @@ def verify_period(
     )
     cont = check_continuous(model, cfg, gamma, K, cert.mu)
     samp, straces = check_sampled(
-        model, cfg, gamma, K, cert.mu, cont.max_p_norm / perf.rho, K_firmware=K_firmware
+        model, cfg, gamma, K, cert.mu, cont.max_p_norm / perf.rho, K_firmware=K_firmware,
+        gain_bits=gain_bits,
     )
+    fw_cert = None if K_firmware is None else certify_firmware_gain(
+        model, gamma, P, K_firmware, alpha, rho=perf.rho, u_max=perf.u_max_N)
     return PeriodVerification(
-        certificate=cert, continuous=cont, sampled=samp, sampled_traces=straces
+        certificate=cert, continuous=cont, sampled=samp, sampled_traces=straces,
+        firmware_certificate=fw_cert, gain_bits=None if K_firmware is None else gain_bits,
     )
 
 

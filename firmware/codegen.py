@@ -106,16 +106,20 @@ def tables_image(ctx: dict[str, Any]) -> bytes:
     out = bytearray()
     out += struct.pack(f"<{len(ctx['dwell_ticks'])}I", *ctx["dwell_ticks"])
     out += struct.pack("<ii", ctx["duty_gain"], ctx["duty_offset"])
-    kfmt = "f" if ctx["number_format"] == "float" else "h"
-    for period in ctx["K_values"]:
-        for row in period:
-            out += struct.pack(f"<{len(row)}{kfmt}", *row)
+    kfmt = {"float": "f", 16: "h", 8: "b"}[
+        "float" if ctx["number_format"] == "float" else ctx["gain_bits"]]
+    gains = b"".join(struct.pack(f"<{len(row)}{kfmt}", *row)
+                     for period in ctx["K_values"] for row in period)
+    if kfmt != "b":
+        out += gains
     out += struct.pack(f"<{len(ctx['K_shift'])}h", *ctx["K_shift"])
     out += struct.pack(f"<{len(ctx['masks'])}H", *ctx["masks"])
     out += struct.pack(f"<{len(ctx['order'])}H", *ctx["order"])
     out += struct.pack("<3H", *ctx["est"])
     out += struct.pack("<hhHHhh", ctx["duty_shift"], ctx["adc_zero"], ctx["adc_min"],
                        ctx["adc_max"], ctx["pos_limit"], ctx["vel_limit"])
+    if kfmt == "b":  # 1-byte members last, before the hash: no padding either way
+        out += gains
     out += bytes(ctx["hash_bytes"])
     return bytes(out)
 
@@ -154,11 +158,9 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         K_values = [[[int(v) for v in row] for row in Kq] for Kq in fmt.K_int]
         K_rows = [[[str(v) for v in row] for row in P] for P in K_values]
         K_shift = list(fmt.K_shift)
-        notes = [
-            f"Period {j}: gains Q{15 - q}.{q} (int16 / 2^{q}), max relative error "
-            f"{fmt.K_rel_error[j]:.2e}, |accumulator| <= {fmt.acc_bound[j]:.4g} < 2^31"
-            for j, q in enumerate(fmt.K_shift)
-        ]
+        notes = [f"Gain word: {fmt.gain_bits_reason}."] + [_gain_note(fmt, j)
+                                                           for j in range(d.n_periods)]
+    wide = fmt_name != "float" and fmt.gain_bits == 16
     masks = [sum(1 << i for i, g in enumerate(gam) if g) for gam in d.gamma]
     max_active = max(sum(gam) for gam in d.gamma)
     ctx: dict[str, Any] = {
@@ -167,6 +169,7 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "hash_bytes": list(bytes.fromhex(d.hash_hex)),
         "nx": d.n_x, "nu": d.n_u, "nmass": d.n_mass, "np": d.n_periods, "n_order": len(d.order),
         "number_format": fmt_name, "fw_version": FW_VERSION,
+        "gain_bits": fmt.gain_bits, "k_vel_shift": fmt.K_vel_shift,
         "pos_shift": fmt.pos_shift, "force_limit": FORCE_LIMIT,
         "pos_lsb_txt": f"{fmt.pos_lsb:.6g}", "vel_lsb_txt": f"{fmt.vel_lsb:.6g}",
         "force_lsb_txt": f"{fmt.force_lsb:.6g}", "v_range_txt": f"{fmt.v_range:.4g}",
@@ -186,11 +189,12 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "duty_offset": fmt.duty_offset, "duty_shift": fmt.duty_shift,
         "K_values": K_values, "K_rows": K_rows, "K_shift": K_shift, "masks": masks,
         "order": list(d.order), "max_active": max_active,
-        # one shift for every period (8..15): the AVR kernel unrolls it (hal/avr/hal_flash.h)
-        "k_shift_all": (K_shift[0] if fmt_name != "float" and len(set(K_shift)) == 1
+        # one shift for every period (8..15): the 16-bit AVR kernel unrolls it
+        # (hal/avr/hal_flash.h); the 8-bit kernel takes each period's shift at run time
+        "k_shift_all": (K_shift[0] if wide and len(set(K_shift)) == 1
                         and 8 <= K_shift[0] < 16 else None),
         # shifts that differ but all lie in 8..15: the kernel's byte shift plus a short loop
-        "k_shift_8_15": (fmt_name != "float" and len(set(K_shift)) > 1
+        "k_shift_8_15": (wide and len(set(K_shift)) > 1
                          and all(8 <= q < 16 for q in K_shift)),
         "est": [fmt.est_tsv, fmt.est_a, fmt.est_b],
         # zero * 2^POS_SHIFT modulo 2^16, as int16: the firmware only ever subtracts it
@@ -208,6 +212,17 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
     ctx["tables_bytes"] = len(image)
     ctx["tables_crc"] = zlib.crc32(image)
     return ctx, (fmt, pins, spec)
+
+
+def _gain_note(fmt: FixedFormat, j: int) -> str:
+    """One period's gain format, for the header and ``exo codegen``."""
+    q = fmt.K_shift[j]
+    if fmt.gain_bits == 16:
+        word = f"Q{15 - q}.{q} (int16 / 2^{q})"
+    else:
+        word = (f"int8 / 2^{q}, velocities x 2^{fmt.K_vel_shift}")
+    return (f"Period {j}: gains {word}, max relative error {fmt.K_rel_error[j]:.2e}, "
+            f"|accumulator| <= {fmt.acc_bound[j]:.4g} < 2^31")
 
 
 def _switch_slew(d: FirmwareDesign, force_lsb: float, rate: float) -> dict[str, int]:

@@ -19,9 +19,8 @@ def _codegen(args: argparse.Namespace) -> int:
     print(f"  {d.n_x} states, {d.n_u} ESAs, {d.n_periods} period(s), number format "
           f"{g.number_format}, tables {g.tables_bytes} bytes, CRC-32 0x{g.tables_crc:08X}")
     if g.number_format == "fixed":
-        for j, q in enumerate(f.K_shift):
-            print(f"  period {j}: gains Q{15 - q}.{q}, max relative error "
-                  f"{f.K_rel_error[j]:.2e}, |accumulator| <= {f.acc_bound[j]:.4g} < 2^31")
+        for line in g.context["gain_notes"]:
+            print(f"  {line}")
     print(f"  LSBs: position {f.pos_lsb:.4g} m, velocity {f.vel_lsb:.4g} m/s "
           f"(range +-{f.v_range:.3g} m/s), force {f.force_lsb:.4g} N")
     return 0

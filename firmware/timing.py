@@ -2,7 +2,7 @@
 
 The constants are what the firmware's hand-written loops execute (counted by instruction, and
 measured in simavr by ``bench/firmware_cycles.py``: 8 ESAs x 32 states, 16 sensors: estimate
-2 469, kernel 6 763, the rest of the step 1 051, tick -> last PWM write 10 394 cycles).  The
+2 469, kernel 6 739 with 16-bit gains and 4 232 with 8-bit ones, the rest of the step 1 051).  The
 designer uses :func:`loop_delay_s` to verify the sampled loop with the delay the board adds:
 a sensor's sample is taken before the tick (the ADC sequence runs in the idle end of the
 previous period, hal/avr/hal.c ADC_LEAD), and u = -K x reaches the bridges when the step has
@@ -17,19 +17,26 @@ __all__ = [
     "kernel_cycles",
     "loop_delay_s",
     "shift_cycles",
+    "step_budget_cycles",
     "step_cycles",
 ]
 
 F_CPU_HZ = 16_000_000
 FLOOR_CYCLES_PER_MAC = 8  # also per 16x16 product of the estimator: 4 MUL/MULSU
-KERNEL_CYCLES_PER_MAC = 23
-KERNEL_CYCLES_PER_STATE_AND_GROUP = 5
-KERNEL_CYCLES_PER_STATE_ONCE = 3  # sum_j x'_j, in the first group's pass
+# the gain kernel by gain word (firmware/quantise.py): (per MAC, per state and group of
+# rows, per state once: sum_j x'_j in the first group's pass, per row: its starting value,
+# shift, clamp and store, and the call's share), measured in simavr on 8 x 32 with 16-bit
+# gains (6 739 cycles) and 8-bit ones (4 232, e = 1, q = 6; 4 163..4 381 over q)
+KERNEL_CYCLES = {16: (23, 5, 3, 54), 8: (13, 5, 4, 57)}
+# the control step's budget: a quarter of the control period (DESIGN.md, issue 6: 8 000
+# cycles at 500 Hz), so that the idle time keeps the telemetry, the ADC sequence and the
+# next period's gain copy
+STEP_BUDGET_FRACTION = 0.25
 ESTIMATOR_PRODUCTS_PER_SENSOR = 3  # v tsv, r a, r b
 ESTIMATOR_CYCLES_PER_SENSOR = 135  # hal_estimate's common path, the shift by POS_SHIFT apart
 ESTIMATOR_CYCLES_ONCE = 134  # its call, register saves and constant loads
 # the step beside the estimate and the kernel (tick bookkeeping, duty conversion, PWM
-# writes, the kernel's row outputs, telemetry enqueue): 1 051 measured on 8 ESAs
+# writes, telemetry enqueue): 1 051 measured on 8 ESAs
 STEP_REST_CYCLES = 1_100
 # one sensor's slot in the ADC sequence: a conversion (13 ADC clocks of 32 cycles) and the
 # ISR with the UART interrupts nesting in it (hal/avr/hal.c ADC_LEAD)
@@ -51,22 +58,29 @@ def estimator_cycles(n_mass: int, pos_shift: int) -> int:
     return n_mass * (ESTIMATOR_CYCLES_PER_SENSOR + shift_cycles(pos_shift)) + ESTIMATOR_CYCLES_ONCE
 
 
-def kernel_cycles(n_active: int, n_x: int) -> int:
+def kernel_cycles(n_active: int, n_x: int, gain_bits: int = 16) -> int:
     """Cycles of the firmware's gain kernel loop alone: groups of 4 rows, the last of 2."""
+    per_mac, per_state_group, per_state, per_row = KERNEL_CYCLES[gain_bits]
     rows = n_active + (n_active & 1)
     groups = rows // 4 + (rows % 4 != 0)
-    return (rows * n_x * KERNEL_CYCLES_PER_MAC
-            + groups * n_x * KERNEL_CYCLES_PER_STATE_AND_GROUP
-            + n_x * KERNEL_CYCLES_PER_STATE_ONCE)
+    return (rows * (n_x * per_mac + per_row) + groups * n_x * per_state_group
+            + n_x * per_state)
 
 
-def step_cycles(n_active: int, n_x: int, n_mass: int, pos_shift: int = WORST_POS_SHIFT) -> int:
+def step_cycles(n_active: int, n_x: int, n_mass: int, pos_shift: int = WORST_POS_SHIFT,
+                gain_bits: int = 16) -> int:
     """The control step, tick to its last PWM write: estimate, kernel and the rest."""
-    return (estimator_cycles(n_mass, pos_shift) + kernel_cycles(n_active, n_x)
+    return (estimator_cycles(n_mass, pos_shift) + kernel_cycles(n_active, n_x, gain_bits)
             + STEP_REST_CYCLES)
 
 
-def loop_delay_s(n_active: int, n_x: int, n_mass: int, pwm_frequency_hz: float) -> float:
+def step_budget_cycles(control_rate_hz: float) -> int:
+    """The most cycles a control step may take at this rate."""
+    return int(STEP_BUDGET_FRACTION * F_CPU_HZ / control_rate_hz)
+
+
+def loop_delay_s(n_active: int, n_x: int, n_mass: int, pwm_frequency_hz: float,
+                 gain_bits: int = 16) -> float:
     """Mean time from a sensor's sample to the force it causes, in seconds.
 
     Sensor i (of n) is sampled (n - i) ADC slots before the tick, (n + 1)/2 slots on
@@ -74,5 +88,5 @@ def loop_delay_s(n_active: int, n_x: int, n_mass: int, pwm_frequency_hz: float) 
     which the PWM takes over at its next period, half of one on average.
     """
     mean_age = ADC_SLOT_CYCLES * (n_mass + 1) / 2.0
-    return ((mean_age + step_cycles(n_active, n_x, n_mass)) / F_CPU_HZ
+    return ((mean_age + step_cycles(n_active, n_x, n_mass, gain_bits=gain_bits)) / F_CPU_HZ
             + 0.5 / float(pwm_frequency_hz))

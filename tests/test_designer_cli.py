@@ -8,6 +8,7 @@ consumers (firmware codegen and the SIL harness), its hash recomputed, the .mat 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -109,12 +110,18 @@ def test_design_method_a_on_the_default(tmp_path: Path) -> None:
     assert 0.2 < p0["mu"] < 0.45
     assert doc["config_text"] == default_config_text()
     assert doc["overrides"] == {"design.method": "A", "design.alpha": 0.1}
-    # number_format = "fixed": the sampled loop was verified with the firmware's int16 gains
-    assert doc["verification"]["sampled"]["gains"].startswith("the firmware's int16 gains")
-    # all 8 ESAs with the default 40 Hz estimator: stable with the board's ~1.1 ms loop
+    # number_format = "fixed", gain_bits = "auto": 8 ESAs' 16-bit step exceeds its budget, so
+    # the sampled loop was verified with the firmware's int8 gains, which are certified
+    # themselves, at a mu within 2 % of the design's
+    assert doc["verification"]["sampled"]["gains"].startswith("the firmware's int8 ")
+    fg = doc["verification"]["firmware_gains"]
+    assert fg["gain_bits"] == 8 and fg["certified"]
+    assert p0["mu"] <= fg["mu"] < 1.02 * p0["mu"]
+    assert summary["firmware_gains"] == fg
+    # all 8 ESAs with the default 40 Hz estimator: stable with the board's ~0.9 ms loop
     # delay (firmware/timing.py) too
     smp = doc["verification"]["sampled"]
-    assert 0.9e-3 < smp["loop_delay_s"] < 1.3e-3 and smp["spectral_radius"] < 1
+    assert 0.8e-3 < smp["loop_delay_s"] < 1.1e-3 and smp["spectral_radius"] < 1
     assert smp["spectral_radius_delayed"] < 1
 
 
@@ -130,7 +137,8 @@ def test_a_design_unstable_with_the_boards_loop_delay_is_not_written(tmp_path: P
                 tmp_path)
     assert proc.returncode == 1, proc.stderr
     assert "failed verification" in proc.stderr
-    assert "with the board's loop delay of 1.0" in proc.stderr and "unstable" in proc.stderr
+    assert re.search(r"with the board's loop delay of 0\.9\d ms", proc.stderr), proc.stderr
+    assert "unstable" in proc.stderr
     assert "firmware.estimator_bandwidth_hz" in proc.stderr and "Traceback" not in proc.stderr
     assert not (out / "design.json").exists()
 

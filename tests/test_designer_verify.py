@@ -12,14 +12,14 @@ import pytest
 import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 
-from designer.certificate import certify
+from designer.certificate import certify, lyapunov_for_gain
 from designer.config import load_config
 from designer.estimator import alpha_beta_gains, estimator_matrices, estimator_step
 from designer.exceptions import DesignDimension, VerificationFailed
 from designer.model import Model, build_model
 from designer.sampled import augmented_loop, discretise, simulate_sampled, spectral_radius
 from designer.simulate import full_gain, simulate_closed_loop, simulate_lti_cosine
-from designer.verify import certify_point, require_passed, verify_period
+from designer.verify import certify_firmware_gain, certify_point, require_passed, verify_period
 
 CFG, _ = load_config(None)
 MODEL = build_model(CFG)
@@ -284,6 +284,41 @@ def test_quantised_gains_are_what_the_sampled_loop_runs() -> None:
     v0 = verify_period(MODEL, short, g, P, K_PAIR, ALPHA)
     assert v.sampled.mu_sampled != v0.sampled.mu_sampled
     assert v.certificate.mu == v0.certificate.mu  # the certificate is of the designed K
+    # ... and the quantised gain has its own, recomputed from (P, Kq) alone
+    fc = v.firmware_certificate
+    assert v0.firmware_certificate is None and fc is not None and fc.holds
+    assert fc.mu != v.certificate.mu
+    again = certify_point(MODEL, g, _lyapunov_P(MODEL, Kq, ALPHA), Kq, ALPHA,
+                          rho=CFG.performance.rho, u_max=CFG.performance.u_max_N)
+    assert fc.mu <= again.mu * (1 + 1e-9)  # no worse than a P fitted another way
+    assert v.to_json()["firmware_gains"]["mu"] == fc.mu
+
+
+def test_the_firmware_gain_is_certified_with_its_own_lyapunov_matrix() -> None:
+    """The designer's P sits on its LMIs' boundary: a gain moved by quantisation can fail
+    the certificate at that P although it is a good gain; certify_firmware_gain also tries
+    the Lyapunov matrix of the quantised gain, and certifies it there."""
+    g = _gamma(PAIR)
+    # the boundary P of the gain itself, then a gain moved by 1e-3 relative
+    X = lyapunov_for_gain(MODEL, g, g, ALPHA, K_PAIR)
+    rng = np.random.default_rng(0)
+    Kq = K_PAIR * (1 + 1e-3 * rng.choice([-1.0, 1.0], size=K_PAIR.shape))
+    kw = dict(rho=CFG.performance.rho, u_max=CFG.performance.u_max_N)
+    at_design_P = certify_point(MODEL, g, X, Kq, ALPHA, **kw)
+    own = certify_firmware_gain(MODEL, g, X, Kq, ALPHA, **kw)
+    assert not at_design_P.holds, "the boundary P should not survive the perturbation"
+    assert own.holds and own.mu == pytest.approx(certify_point(MODEL, g, X, K_PAIR, ALPHA,
+                                                               **kw).mu, rel=1e-2)
+
+
+def test_a_firmware_gain_that_loses_the_certificate_fails_verification() -> None:
+    g = _gamma(PAIR)
+    P = _lyapunov_P(MODEL, K_PAIR, ALPHA)
+    v = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA, K_firmware=0.02 * K_PAIR, gain_bits=8)
+    assert v.certificate.holds and not v.firmware_certificate.holds and not v.passed
+    with pytest.raises(VerificationFailed, match=r"the firmware's 8-bit gains lose the "
+                       r"certificate .*set \[firmware\] gain_bits = 16"):
+        require_passed([v])
 
 
 def test_failing_designs_are_refused_with_the_reason() -> None:

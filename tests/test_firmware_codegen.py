@@ -20,7 +20,7 @@ from designer.exceptions import ExoUserError
 from firmware.codegen import codegen, design_context, render, tables_image
 from firmware.design_io import parse_design
 from firmware.pins import PWM_CHANNELS, pin_port_bit, validate_pin_map
-from firmware.quantise import EST_Q
+from firmware.quantise import EST_Q, FORCE_LIMIT, gain_bits_for, gain_output
 from firmware.testing import fixture_design, rehash, variant_config, write_fixture
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -33,10 +33,16 @@ def doc() -> dict[str, Any]:
     return fixture_design(gammas=[[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], r=10.0)
 
 
-@pytest.fixture(scope="module")
-def gen(doc: dict[str, Any], tmp_path_factory: pytest.TempPathFactory):
+@pytest.fixture(scope="module", params=[16, 8])
+def gen(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """The design in each gain word: with "auto" the fixture's 8 ESAs take 8 bits, since
+    their 16-bit step exceeds the budget (test_auto_gain_word_follows_the_step_budget)."""
     d = tmp_path_factory.mktemp("cg")
-    return codegen(write_fixture(d / "design.json", doc), d / "generated")
+    doc = fixture_design(*variant_config(gain_bits=request.param),
+                         gammas=[[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], r=10.0)
+    g = codegen(write_fixture(d / "design.json", doc), d / "generated")
+    assert g.fmt.gain_bits == request.param
+    return g
 
 
 def _sampled_loop(Ad, Bud, K, n_mass, Ts_eff, a, b_over_Ts):
@@ -62,22 +68,31 @@ def _sampled_loop(Ad, Bud, K, n_mass, Ts_eff, a, b_over_Ts):
 
 def test_quantised_gains_reproduce_K_and_loop_stays_stable(gen) -> None:
     d, f = gen.design, gen.fmt
+    w = f.column_weights
+    m_max = 32767 if f.gain_bits == 16 else 127
+    assert f.gain_bits == 8 or f.K_vel_shift == 0
     for j in range(d.n_periods):
         K = d.K[j]
         Kq = f.K_from_int(j)
         rel = np.max(np.abs(Kq - K)) / np.max(np.abs(K))
-        # the stated error, and the bound the Q format promises: half an LSB of the table
+        # the stated error, and the bound the format promises: half an LSB of each column
         assert rel == pytest.approx(f.K_rel_error[j])
-        half_lsb = np.max(0.5 / 2.0 ** f.K_shift[j] * f.force_lsb / f.state_lsb)
-        assert np.max(np.abs(Kq - K)) <= half_lsb * (1 + 1e-12)
-        assert rel < 1e-3, f"period {j}: relative error {rel:.2e}"
-        # the accumulator cannot overflow at the clamp limits
-        assert f.acc_bound[j] + 2 ** (f.K_shift[j] - 1) < 2**31
-        assert np.max(np.abs(f.K_int[j].astype(np.int64)) @ f.state_limit) == f.acc_bound[j]
-        # one more bit would break one of the two bounds: the format is the tightest
-        G2 = np.round(K * f.state_lsb / f.force_lsb * 2.0 ** (f.K_shift[j] + 1))
-        too_big = np.max(np.abs(G2)) > 32767
-        assert too_big or np.max(np.abs(G2) @ f.state_limit) + 2 ** f.K_shift[j] > 2**31 - 1
+        half_lsb = 0.5 * w / 2.0 ** f.K_shift[j] * f.force_lsb / f.state_lsb
+        assert np.all(np.abs(Kq - K) <= half_lsb[None, :] * (1 + 1e-12))
+        assert rel < (1e-3 if f.gain_bits == 16 else 1e-2), f"period {j}: relative error {rel:.2e}"
+        assert np.max(np.abs(f.K_int[j].astype(np.int64))) <= m_max
+        # the accumulator cannot overflow at the clamp limits (the 8-bit kernel also shifts
+        # it left to a byte boundary when q < 8)
+        q = f.K_shift[j]
+        acc = np.max(np.abs(f.K_int[j].astype(np.int64)) @ (w * f.state_limit))
+        assert acc == f.acc_bound[j]
+        lift = 2 ** max(0, 8 - q) if f.gain_bits == 8 else 1
+        assert lift * (f.acc_bound[j] + 2 ** (q - 1)) < 2**31
+        # one more bit would break one of the bounds: the format is the tightest
+        G2 = np.round(K * f.state_lsb / f.force_lsb * 2.0 ** (q + 1) / w)
+        lift2 = 2 ** max(0, 7 - q) if f.gain_bits == 8 else 1
+        assert (np.max(np.abs(G2)) > m_max or q == (15 if f.gain_bits == 8 else 30)
+                or lift2 * (np.max(np.abs(G2) @ (w * f.state_limit)) + 2**q) >= 2**31)
     Ts = d.Ts
     Ts_eff = f.est_tsv / 2.0**EST_Q * f.pos_lsb / f.vel_lsb
     a = f.est_a / 2.0**EST_Q
@@ -92,7 +107,45 @@ def test_quantised_gains_reproduce_K_and_loop_stays_stable(gen) -> None:
                                                         d.est_alpha, d.est_beta / Ts))))
         print(f"period {j}: spectral radius {rho:.9f} (design), {rho_q:.9f} (quantised)")
         assert rho_q < 1.0
-        assert abs(rho_q - rho) < 1e-4
+        assert abs(rho_q - rho) < (1e-4 if f.gain_bits == 16 else 1e-3)
+
+
+def test_gain_output_is_the_firmware_arithmetic(gen) -> None:
+    """quantise.gain_output (the reference the AVR and SIL kernels are tested against) is
+    -round(K x) in force LSB, up to the table's rounding, and saturates at the force limit."""
+    f = gen.fmt
+    rng = np.random.default_rng(3)
+    lim = f.state_limit.astype(np.int64)
+    for j in range(gen.design.n_periods):
+        G = f.K_int[j].astype(np.float64) * f.column_weights / 2.0 ** f.K_shift[j]
+        for _ in range(50):
+            x = rng.integers(-lim // 40, lim // 40 + 1)
+            u = np.asarray(gain_output(f, j, x))
+            ref = -(G @ x)
+            inside = np.abs(ref) < FORCE_LIMIT - 1
+            assert np.all(np.abs(u[inside] - ref[inside]) <= 0.5 + 1e-9)
+            assert np.all(np.abs(u) <= FORCE_LIMIT)
+        big = gain_output(f, j, np.where(G[np.argmax(np.abs(G).sum(1))] > 0, 1, -1) * lim)
+        assert FORCE_LIMIT in np.abs(big)
+
+
+def test_auto_gain_word_follows_the_step_budget(tmp_path: Path) -> None:
+    """"auto": 16-bit gains while the cycle model puts the step within 25 % of the period,
+    8 when it does not (8 ESAs at 500 Hz), 16 again at a slower rate that leaves the time."""
+    cases = [({}, [[1] * 8], 8), ({}, [[1, 1, 0, 0, 0, 0, 0, 0]], 16),
+             ({"control_rate_hz": 250}, [[1] * 8], 16)]
+    for extra, gammas, bits in cases:
+        cfg, text = variant_config(gain_bits="auto", **extra)
+        doc = fixture_design(cfg, text, gammas=gammas)
+        d = parse_design(doc)
+        setting, why = gain_bits_for(d, 7)
+        assert setting == bits, why
+        g = codegen(write_fixture(tmp_path / "d.json", doc), tmp_path / "gen")
+        assert g.fmt.gain_bits == bits
+        h = g.files[0].read_text()
+        assert f"#define EXO_GAIN_BITS {bits}" in h
+        assert ("#define EXO_K_VEL_SHIFT" in h) == (bits == 8)
+        assert "Gain word: auto" in h
 
 
 def test_discrete_matrices_are_the_zoh_of_the_model(gen) -> None:
@@ -111,7 +164,8 @@ def test_header_contents(gen) -> None:
     assert f"#define EXO_TABLES_CRC 0x{gen.tables_crc:08X}ul" in h
     assert "#define EXO_PWM_PINS { 5, 2, 3, 6, 7, 8, 46, 45 }" in h
     assert "const exo_tables_t HAL_FLASH exo_tables" in h
-    assert re.search(r"Period 0: gains Q\d+\.\d+", h)
+    word = r"Q\d+\.\d+" if gen.fmt.gain_bits == 16 else r"int8 / 2\^\d+, velocities x 2\^\d"
+    assert re.search(r"Period 0: gains " + word, h)
     # the hash bytes in the table are the design's
     hb = ", ".join(str(b) for b in bytes.fromhex(gen.design.hash_hex))
     assert "{ " + hb + " }" in h
@@ -120,9 +174,10 @@ def test_header_contents(gen) -> None:
 
 
 @pytest.mark.parametrize("cc", [["gcc"], ["avr-gcc", "-mmcu=atmega2560"]])
-@pytest.mark.parametrize("number_format", ["fixed", "float"])
+@pytest.mark.parametrize("number_format", ["fixed16", "fixed8", "float"])
 def test_headers_compile_strict(tmp_path: Path, cc: list[str], number_format: str) -> None:
-    cfg, text = variant_config(number_format=number_format)
+    cfg, text = variant_config(number_format=number_format[:5],
+                               gain_bits=int(number_format[5:] or 16))
     g = codegen(write_fixture(tmp_path / "d.json", fixture_design(cfg, text)), tmp_path / "gen")
     src = tmp_path / "t.c"
     src.write_text(

@@ -21,19 +21,23 @@ ROOT = Path(__file__).resolve().parent.parent
 FW = ROOT / "firmware"
 
 
-def _design(tmp: Path, number_format: str) -> Path:
+def _design(tmp: Path, number_format: str, gain_bits: int) -> Path:
     # two periods (all ESAs; ESAs 4 and 8) rotating every 10 ticks, heartbeat 20 ms
     cfg, text = variant_config(heartbeat_timeout_ms=20, periods_length_s=0.02,
-                               periods_count=2, number_format=number_format)
+                               periods_count=2, number_format=number_format,
+                               gain_bits=gain_bits)
     doc = fixture_design(cfg, text, gammas=[[1] * 8, [0, 0, 0, 1, 0, 0, 0, 1]], r=10.0)
     return write_fixture(tmp / "design.json", doc)
 
 
-@pytest.mark.parametrize("number_format", ["fixed", "float"])
-def test_core_unit_tests_in_c(tmp_path: Path, number_format: str) -> None:
-    design = _design(tmp_path, number_format)
+# fixed point with either gain word (the block builders and the SIL kernels of both), float
+@pytest.mark.parametrize("number_format,gain_bits", [("fixed", 16), ("fixed", 8),
+                                                     ("float", 16)])
+def test_core_unit_tests_in_c(tmp_path: Path, number_format: str, gain_bits: int) -> None:
+    design = _design(tmp_path, number_format, gain_bits)
     gen = tmp_path / "generated"
-    codegen(design, gen)
+    g = codegen(design, gen)
+    assert number_format == "float" or g.fmt.gain_bits == gain_bits
     r = subprocess.run(
         ["make", "-s", "-C", str(FW), "test", f"GENERATED_DIR={gen}", f"BUILD_DIR={tmp_path}"],
         capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,

@@ -18,7 +18,7 @@ import pytest
 from hil.build import build_sil
 from hil.lockstep import Scenario
 from hil.pil.agreement import timing_bound
-from hil.pil.commands import STEP_BUDGET_CYCLES, step_growth, timing_summary
+from hil.pil.commands import timing_summary
 from hil.pil.run import PilOptions, build_pil_firmware, run_pil
 from hil.run import simulate
 from hil.sil_lib import SilFirmware
@@ -59,24 +59,24 @@ def test_the_pil_run_completes_the_scenario_and_the_firmware_talks(pil_and_sil) 
     assert t.enable[1:].all()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 6 item 3, open: the honest step (estimate + u = -K x + PWM + telemetry enqueue) "
-    "is 10 283 cycles for 8 x 32 gains and 16 sensors, the gain kernel alone 6 763 of it; "
-    "parts and floor: bench/firmware_cycles.py"))
 def test_control_step_fits_the_cycle_budget_with_all_eight_esas(pil_and_sil) -> None:
     """DESIGN.md / issue 6: one control step <= 8000 cycles (0.5 ms, 25 % of a 500 Hz
     period), measured on the AVR image in simavr, with every ESA active (the 8 x 32 gain,
     the most work any design asks of the step), the start command's tick included.  The
-    step is the whole of it: test_the_step_holds_the_estimate_and_the_gain_product."""
+    step is the whole of it: test_the_step_holds_the_estimate_and_the_gain_product.  With
+    16-bit gains this step is 10 259 cycles; "auto" takes the 8-bit gains for it."""
     res = pil_and_sil["res"]
     tm = timing_summary(res.harness, res.design.control_rate_hz)
     s = tm["step_cycles"]
     assert max(int(g.sum()) for g in res.design.gammas) == res.design.n_u == 8
+    assert res.build.generated.fmt.gain_bits == 8
+    assert tm["step_budget_cycles"] == 8000
     assert s["count"] >= DURATION_S * res.design.control_rate_hz
-    assert s["max"] <= STEP_BUDGET_CYCLES, (
+    assert s["max"] <= tm["step_budget_cycles"], (
         f"exo_app_tick takes {s['min']}/{s['median']}/{s['max']} cycles (min/median/max), "
-        f"budget {STEP_BUDGET_CYCLES}; the longest step: {tm['max_step_profile'][:6]}"
+        f"budget {tm['step_budget_cycles']}; the longest step: {tm['max_step_profile'][:6]}"
     )
+    assert tm["step_within_budget"]
 
 
 def test_the_step_holds_the_estimate_and_the_gain_product(pil_and_sil) -> None:
@@ -87,9 +87,10 @@ def test_the_step_holds_the_estimate_and_the_gain_product(pil_and_sil) -> None:
     prof = {p["function"]: p["cycles"] for p in res.harness["max_step_profile"]}
     assert prof.get("hal_estimate", 0) > 0 and prof.get("hal_gain_rows", 0) > 0, prof
     # every running step: the 16 sensors' estimate and the 8 x 32 product, at least their
-    # multiplies (4 of 2 cycles a 16x16 product)
+    # multiplies (2 cycles each: 4 a 16x16 product, 2 an 8-bit gain's)
     d = res.design
-    floor = (d.n_u * d.n_x + 3 * d.n_mass) * 8
+    per_mac = 4 * 2 if res.build.generated.fmt.gain_bits == 16 else 2 * 2
+    floor = d.n_u * d.n_x * per_mac + 3 * d.n_mass * 8
     assert res.harness["step"]["max"] >= floor
 
 
@@ -180,10 +181,3 @@ def test_the_avr_build_computes_bit_for_bit_what_the_sil_build_computes(pil_and_
     assert al.offset is None  # the per-step provenance explained it, not a fixed offset
     assert al.frames >= 0.9 * res.trace.t.shape[0] / d.telemetry_decimation
     assert al.matched == al.frames, f"first mismatch at tick {al.first_mismatch_tick}: {al}"
-
-
-def test_the_step_grows_no_longer_than_measured(pil_and_sil) -> None:
-    """While the 8000-cycle budget is missed (the xfail above), a change that lengthens the
-    honest step still fails the build (hil.pil.commands.step_growth)."""
-    res = pil_and_sil["res"]
-    assert (why := step_growth(res.harness, res.design.control_rate_hz)) is None, why

@@ -1,6 +1,5 @@
-"""The AVR build in simavr (PIL) across period switches: same results as SIL, and no step
-over the cycle budget (the budget is not met with the estimator inside the step: see
-tests/test_pil_firmware.py).
+"""The AVR build in simavr (PIL) across period switches: same results as SIL with either gain
+word, and no step over the cycle budget.
 
 Design: the firmware's two-period fixture (all 8 ESAs, then 5 of them, the design of
 tests/test_sil_switch_slew.py without its slew limit) with dwells of 0.05 s, so that 0.3 s
@@ -26,10 +25,10 @@ import numpy as np
 import pytest
 
 from firmware.design_io import canonical_hash
-from firmware.testing import fixture_design, write_fixture
+from firmware.testing import fixture_design, variant_config, write_fixture
 from hil.build import build_sil
 from hil.pil.agreement import find_alignment
-from hil.pil.commands import STEP_BUDGET_CYCLES, step_growth, timing_summary
+from hil.pil.commands import timing_summary
 from hil.pil.run import PilOptions, build_pil_firmware, run_pil
 from hil.sil_lib import SilFirmware
 
@@ -39,22 +38,34 @@ DURATION_S = 0.3
 AMPLITUDE_N = "0.002"
 
 
-def rotation_design(path: Path) -> Path:
-    doc = fixture_design(gammas=GAMMAS)
+def rotation_design(path: Path, gain_bits: int | str = "auto") -> Path:
+    doc = fixture_design(*variant_config(gain_bits=gain_bits), gammas=GAMMAS)
     doc["schedule"]["dwell_s"] = [DWELL_S, DWELL_S]
     doc["hash"] = canonical_hash(doc)
     return write_fixture(path, doc)
 
 
-@pytest.fixture(scope="module")
-def pil_rotation(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    tmp = tmp_path_factory.mktemp("pilrot")
-    design_path = rotation_design(tmp / "design.json")
+def _run_rotation(tmp: Path, gain_bits: int | str) -> dict[str, Any]:
+    design_path = rotation_design(tmp / "design.json", gain_bits)
     build = build_pil_firmware(design_path, tmp / "pil")
     res = run_pil(design_path, PilOptions(duration_s=DURATION_S, amplitude=AMPLITUDE_N),
                   tmp / "pil", build)
     sb = build_sil(design_path, tmp / "sil")
     return {"res": res, "design": res.design, "sil_lib": sb.library}
+
+
+@pytest.fixture(scope="module")
+def pil_rotation(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The rotation in the gain word "auto" picks: 8 bits (8 ESAs do not fit 16 bits'
+    budget)."""
+    return _run_rotation(tmp_path_factory.mktemp("pilrot"), "auto")
+
+
+@pytest.fixture(scope="module")
+def pil_rotation16(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The same rotation with 16-bit gains: the other kernel (its per-period byte shift,
+    EXO_K_SHIFT_8_15) on the real binary, for the agreement with SIL."""
+    return _run_rotation(tmp_path_factory.mktemp("pilrot16"), 16)
 
 
 def _switches(ticks: np.ndarray, period: np.ndarray) -> np.ndarray:
@@ -77,11 +88,15 @@ def test_the_rotation_switches_on_schedule_and_the_firmware_keeps_running(pil_ro
     assert not any(f.name == "fault_event" for _, f in res.trace.frames)
 
 
-def test_pil_and_sil_agree_bit_for_bit_across_the_switches(pil_rotation) -> None:
+@pytest.mark.parametrize(("which", "gain_bits"), [("pil_rotation", 8), ("pil_rotation16", 16)])
+def test_pil_and_sil_agree_bit_for_bit_across_the_switches(
+        request: pytest.FixtureRequest, which: str, gain_bits: int) -> None:
     """As tests/test_pil_firmware.py's 8-ESA test: fed the ADC codes each AVR step read, the
     SIL library reproduces every telemetry frame's x_hat and u exactly, those after each
-    switch included."""
-    res, d, lib = pil_rotation["res"], pil_rotation["design"], pil_rotation["sil_lib"]
+    switch included, with either gain word."""
+    run = request.getfixturevalue(which)
+    res, d, lib = run["res"], run["design"], run["sil_lib"]
+    assert res.build.generated.fmt.gain_bits == gain_bits
     assert res.trace.provenance is not None
     al = find_alignment(d, lambda: SilFirmware(lib, d.n_x, d.n_u), res.trace)
     assert al.offset is None  # the per-step provenance explained it
@@ -99,18 +114,15 @@ def test_pil_and_sil_agree_bit_for_bit_across_the_switches(pil_rotation) -> None
     assert np.any(u[p0][:, [1, 3, 5]] != 0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 6 item 3, open: the honest step (estimate inside) is 10 296 cycles on the rotation "
-    "fixture (tests/test_pil_firmware.py; bench/firmware_cycles.py)"))
 def test_no_step_of_a_rotation_design_exceeds_the_cycle_budget(pil_rotation) -> None:
     """DESIGN.md / issue 6: every control step <= 8000 cycles, the switches' steps included."""
     res = pil_rotation["res"]
     tm = timing_summary(res.harness, res.design.control_rate_hz)
     s = tm["step_cycles"]
     assert s["count"] >= DURATION_S * res.design.control_rate_hz
-    assert s["max"] <= STEP_BUDGET_CYCLES, (
+    assert s["max"] <= tm["step_budget_cycles"] == 8000, (
         f"exo_app_tick takes {s['min']}/{s['median']}/{s['max']} cycles (min/median/max), "
-        f"budget {STEP_BUDGET_CYCLES}; the longest step: {tm['max_step_profile'][:6]}"
+        f"budget {tm['step_budget_cycles']}; the longest step: {tm['max_step_profile'][:6]}"
     )
 
 
@@ -125,10 +137,3 @@ def test_a_switch_costs_the_step_no_gain_copy_and_the_step_holds_the_estimate(
     assert not any(n.startswith(("exo_gains_", "exo_control_load")) for n in names), names
     period = res.harness["f_cpu"] / res.design.control_rate_hz
     assert res.harness["step"]["max"] < period
-
-
-def test_the_step_grows_no_longer_than_measured(pil_rotation) -> None:
-    """While the 8000-cycle budget is missed (the xfail above), a change that lengthens the
-    honest step still fails the build (hil.pil.commands.step_growth)."""
-    res = pil_rotation["res"]
-    assert (why := step_growth(res.harness, res.design.control_rate_hz)) is None, why

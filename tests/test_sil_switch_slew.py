@@ -33,11 +33,14 @@ SWITCH_TICKS = [250, 500]  # the ticks that first apply the next period's gains
 
 
 def _doc(jump_n: float | None) -> dict[str, Any]:
-    # the LQR fixture with the 25 Hz estimator its slew calibration was measured with: at the
-    # default 40 Hz its faster velocity estimate keeps u moving by more than the slew for 41
-    # ticks after a switch (the limit's time is 40) -- a property of this uncertified gain,
-    # not of the limit the test is about
-    doc = fixture_design(*variant_config(estimator_bandwidth_hz=25.0), gammas=GAMMAS)
+    # the LQR fixture with the 25 Hz estimator and the 16-bit gains its slew calibration was
+    # measured with: at the default 40 Hz its faster velocity estimate keeps u moving by more
+    # than the slew for 41 ticks after a switch (the limit's time is 40), and with the 8-bit
+    # gains "auto" picks for 8 ESAs u keeps moving by more than the slew after the second
+    # switch until the run ends -- properties of this uncertified gain, not of the limit the
+    # test is about
+    doc = fixture_design(*variant_config(estimator_bandwidth_hz=25.0, gain_bits=16),
+                         gammas=GAMMAS)
     doc["schedule"]["dwell_s"] = [0.5, 0.5]
     if jump_n is not None:
         doc["verification"]["switching"] = {

@@ -49,6 +49,72 @@ uint8_t exo_gains_begin(exo_gains_t *g, const exo_tables_t *T, uint8_t period) {
     return 1;
 }
 
+#if EXO_GAIN_BITS == 8
+/* Half a row's gains, EXO_NMASS from flash at src (zeros for a padding row), into the block as
+ * the 8-bit kernel reads them: bytes m + 128, gs apart.  Returns their sum; *ok &= the copy
+ * reads back as flash. */
+static int16_t gains_copy_half(uint8_t *dst, const uint8_t *src, uint8_t gs, uint8_t pad,
+                               uint8_t *ok) {
+    int16_t sum = 0; /* |m| <= 128: fits for EXO_NMASS < 256 */
+    uint8_t *d = dst;
+    for (uint8_t j = 0; j < EXO_NMASS; j++, d += gs) {
+        const int8_t m = pad ? 0 : (int8_t)hal_flash_u8(&src[j]);
+        *d = EXO_KRAM_GAIN8(m);
+        sum = (int16_t)(sum + m);
+    }
+    /* a second read: a copy that differs from the CRC-checked flash table is a fault */
+    uint8_t same = 1;
+    d = dst;
+    for (uint8_t j = 0; j < EXO_NMASS && !pad; j++, d += gs) {
+        same &= (uint8_t)(*d == EXO_KRAM_GAIN8(hal_flash_u8(&src[j])));
+    }
+    *ok &= same;
+    return sum;
+}
+
+/* Row b's gains (r < EXO_NU; zeros for the padding row) into its group's block (gs rows from
+ * blk, b the h-th of them): the velocity half first, then the rows' starting values, then
+ * the position half (hal_gain_rows).  Returns sum_j w_j m_j (w_j = 1 on the positions,
+ * 2^EXO_K_VEL_SHIFT on the velocities). */
+static int32_t gains_copy_row(int16_t *blk, uint8_t h, uint8_t gs, const exo_tables_t *T,
+                              uint8_t period, uint8_t r, uint8_t *ok) {
+    const uint8_t pad = (uint8_t)(r >= EXO_NU);
+    const uint8_t *src = (const uint8_t *)&T->K[period][pad ? 0u : r][0];
+    uint8_t *bytes = (uint8_t *)blk;
+    const int16_t sum_pos =
+        gains_copy_half(&bytes[gs * EXO_NMASS + 4u * gs + h], src, gs, pad, ok);
+    const int16_t sum_vel = gains_copy_half(&bytes[h], &src[EXO_NMASS], gs, pad, ok);
+    return sum_pos + sum_vel * ((int32_t)1 << EXO_K_VEL_SHIFT);
+}
+/* the row's starting value and the group's tail: after the velocity gains; after the
+ * position gains */
+#define EXO_GAINS_START(gs) ((gs) * EXO_NMASS / 2u)
+#define EXO_GAINS_TAIL(gs) ((gs) * EXO_NX / 2u + 2u * (gs))
+#else
+/* Row b's gains (r < EXO_NU; zeros for the padding row) into its group's block (gs rows from
+ * blk), interleaved after the rows' starting values as the 16-bit kernel reads them, k + 2^15
+ * (hal_gain_rows).  Returns sum_j k_j; *ok &= the copy reads back as flash. */
+static int32_t gains_copy_row(int16_t *blk, uint8_t h, uint8_t gs, const exo_tables_t *T,
+                              uint8_t period, uint8_t r, uint8_t *ok) {
+    int16_t *dst = &blk[2u * gs + h];
+    int32_t sum = 0;
+    for (uint8_t j = 0; j < EXO_NX; j++) {
+        const int16_t k = r < EXO_NU ? hal_flash_i16(&T->K[period][r][j]) : 0;
+        dst[gs * j] = EXO_KRAM_GAIN(k);
+        sum += k;
+    }
+    /* a second read: a copy that differs from the CRC-checked flash table is a fault */
+    uint8_t same = 1;
+    for (uint8_t j = 0; j < EXO_NX && r < EXO_NU; j++) {
+        same &= (uint8_t)(dst[gs * j] == EXO_KRAM_GAIN(hal_flash_i16(&T->K[period][r][j])));
+    }
+    *ok &= same;
+    return sum;
+}
+#define EXO_GAINS_START(gs) 0u
+#define EXO_GAINS_TAIL(gs) (2u * (gs) + (gs) * EXO_NX)
+#endif
+
 uint8_t exo_gains_load_row(exo_gains_t *g, const exo_tables_t *T) {
     const uint8_t n = g->k_rows, b = g->next_row, period = g->period;
     if (g->stage != 1) {
@@ -56,30 +122,20 @@ uint8_t exo_gains_load_row(exo_gains_t *g, const exo_tables_t *T) {
     }
     if (b < n) {
         /* round to nearest: half an LSB of the shift, added once here instead of once a row
-         * per tick (hal_gain_out floors) */
+         * per tick (the kernel floors) */
         const uint32_t round = g->k_shift ? (uint32_t)1 << (g->k_shift - 1u) : 0u;
-        const uint8_t r = g->krow[b];
         /* groups of 4 rows, the last one of 2 if n is not a multiple of 4 */
         const uint8_t g0 = (uint8_t)(b & ~3u), gs = (uint8_t)(g0 + 4u <= n ? 4u : 2u);
+        const uint8_t h = (uint8_t)(b - g0);
         int16_t *blk = &g->kram[EXO_KRAM_BLOCK(g0)];
-        int16_t *dst = &blk[2u * gs + (uint8_t)(b - g0)];
         const uint8_t next = (uint8_t)(g0 + 4u >= n ? 0u : (g0 + 8u <= n ? 4u : 2u));
-        blk[2u * gs + gs * EXO_NX] = (int16_t)(uint16_t)(g->k_shift | (uint16_t)next << 8);
-        int32_t sum = 0;
-        for (uint8_t j = 0; j < EXO_NX; j++) {
-            const int16_t k = r < EXO_NU ? hal_flash_i16(&T->K[period][r][j]) : 0;
-            dst[gs * j] = EXO_KRAM_GAIN(k);
-            sum += k;
-        }
-        /* a second read: a copy that differs from the CRC-checked flash table is a fault */
-        uint8_t ok = 1;
-        for (uint8_t j = 0; j < EXO_NX && r < EXO_NU; j++) {
-            ok &= (uint8_t)(dst[gs * j] == EXO_KRAM_GAIN(hal_flash_i16(&T->K[period][r][j])));
-        }
-        g->ok &= ok;
+        blk[EXO_GAINS_TAIL(gs)] = (int16_t)(uint16_t)(g->k_shift | (uint16_t)next << 8);
+        const int32_t sum = gains_copy_row(blk, h, gs, T, period, g->krow[b], &g->ok);
+        /* cancels the kernel's offsets of k and x (hal_gain_rows) */
         const uint32_t bias = 0u - (uint32_t)sum * 32768u + round;
-        blk[2u * (uint8_t)(b - g0)] = (int16_t)(uint16_t)bias;
-        blk[2u * (uint8_t)(b - g0) + 1u] = (int16_t)(uint16_t)(bias >> 16);
+        int16_t *start = &blk[EXO_GAINS_START(gs) + 2u * h];
+        start[0] = (int16_t)(uint16_t)bias;
+        start[1] = (int16_t)(uint16_t)(bias >> 16);
         g->next_row = (uint8_t)(b + 1u);
     }
     if (g->next_row < n) {
@@ -91,6 +147,8 @@ uint8_t exo_gains_load_row(exo_gains_t *g, const exo_tables_t *T) {
     }
     return 1;
 }
+#undef EXO_GAINS_TAIL
+#undef EXO_GAINS_START
 
 uint8_t exo_control_load_period(exo_control_t *c, const exo_tables_t *T, uint8_t period) {
     exo_gains_t *g = exo_gains_active(c);

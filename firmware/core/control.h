@@ -15,20 +15,31 @@ typedef hal_est_t exo_estimator_t;
 /* Rows of the SRAM gain buffer: the most ESAs any period drives, rounded up to a pair (the
  * kernels compute 4 or 2 rows per pass over x_hat; an odd row is paired with a zero row). */
 #define EXO_KRAM_ROWS ((EXO_MAX_ACTIVE + 1u) & ~1u)
+#if EXO_GAIN_BITS == 8
+/* A gain as the kernel stores it: m + 128 as uint8 (the bits of m with the top one
+ * flipped), one byte. */
+#define EXO_KRAM_GAIN8(m) ((uint8_t)((uint8_t)(m) ^ 0x80u))
+/* words of gains a row takes in its group's block: a byte a state */
+#define EXO_KRAM_ROW_WORDS (EXO_NX / 2u)
+#else
 /* A gain as the kernel stores it: k + 2^15 as uint16 (the bits of k with the top one
  * flipped), in an int16 word. */
 #define EXO_KRAM_GAIN(k) ((int16_t)(uint16_t)((uint16_t)(k) ^ 0x8000u))
-/* The kernel's input (hal_gain_rows): the first group's size, then per group its block: a
- * starting value a row (2 words), the gains (EXO_KRAM_GAIN), a tail word (q, next group's
- * size), one result word a row.  The group starting at row b (a multiple of 4) begins at word
- * EXO_KRAM_BLOCK(b): each earlier group of 4 took 4 EXO_NX + 13 words. */
-#define EXO_KRAM_BLOCK(b) (1u + (uint16_t)(b) * (EXO_NX + 3u) + (uint16_t)(b) / 4u)
+#define EXO_KRAM_ROW_WORDS EXO_NX
+#endif
+/* The kernel's input (hal_gain_rows, whose comment has the order within a block): the first
+ * group's size, then per group its block: a starting value a row (2 words), the gains
+ * (EXO_KRAM_ROW_WORDS a row), a tail word (q, next group's size), one result word a row.  The
+ * group starting at row b (a multiple of 4) begins at word EXO_KRAM_BLOCK(b): each earlier
+ * group of 4 took 4 EXO_KRAM_ROW_WORDS + 13 words. */
+#define EXO_KRAM_BLOCK(b) (1u + (uint16_t)(b) * (EXO_KRAM_ROW_WORDS + 3u) + (uint16_t)(b) / 4u)
 #define EXO_KRAM_WORDS (EXO_KRAM_BLOCK(EXO_KRAM_ROWS) + (EXO_KRAM_ROWS % 4u ? 1u : 0u))
 /* Where row b's result lies (b < the rows in use, n): in the block of its group of
  * EXO_KRAM_GROUP(b, n) rows, after the starting values, the gains and the tail. */
 #define EXO_KRAM_GROUP(b, n) (((b) & ~3u) + 4u <= (n) ? 4u : 2u)
 #define EXO_KRAM_RESULT(b, n) \
-    (EXO_KRAM_BLOCK((b) & ~3u) + EXO_KRAM_GROUP(b, n) * (EXO_NX + 2u) + 1u + ((b) & 3u))
+    (EXO_KRAM_BLOCK((b) & ~3u) + EXO_KRAM_GROUP(b, n) * (EXO_KRAM_ROW_WORDS + 2u) + 1u + \
+     ((b) & 3u))
 #endif
 
 #if !defined(EXO_NUMBER_FORMAT_FLOAT)
@@ -36,7 +47,9 @@ typedef hal_est_t exo_estimator_t;
  * SRAM loads cost 2 cycles a byte against LPM's 3, and the rows of a group of 4 (the last
  * group 2) are interleaved (k[r0][0], k[r1][0], .., k[r0][1], ..) so that the kernel reads
  * each x_j once per group; each group's block also holds the rows' starting values
- * -2^15 sum_j k[row][j] + rounding (mod 2^32), q and the rows' results (EXO_KRAM_BLOCK). */
+ * -2^15 sum_j w_j k[row][j] + rounding (mod 2^32; w_j = 1, or 2^EXO_K_VEL_SHIFT on the
+ * velocities of 8-bit gains), q and the rows' results (EXO_KRAM_BLOCK).  8-bit gains halve
+ * the buffers: 310 bytes each for 8 x 32 against 566. */
 typedef struct {
     int16_t kram[EXO_KRAM_WORDS];
     uint8_t krow[EXO_KRAM_ROWS];   /* the ESA of each buffer row; EXO_NU for a padding row */
@@ -148,9 +161,9 @@ static inline exo_gains_t *exo_gains_spare(exo_control_t *c) {
  * (k_loaded = 0, stage 1).  Returns 0 (stage 2, not loaded) for a bad period or a mask with
  * more rows than codegen counted. */
 uint8_t exo_gains_begin(exo_gains_t *g, const exo_tables_t *T, uint8_t period);
-/* Copy the next row into g and read it back against flash (~2 100 cycles for 32 states);
- * after the last row, k_loaded = period + 1 if every row read back (stage 2).  Returns 1
- * once the copy is finished. */
+/* Copy the next row into g and read it back against flash (32 states: ~3 150 cycles with
+ * 16-bit gains, ~1 950 with 8-bit, simavr); after the last row, k_loaded = period + 1 if
+ * every row read back (stage 2).  Returns 1 once the copy is finished. */
 uint8_t exo_gains_load_row(exo_gains_t *g, const exo_tables_t *T);
 
 /* The whole table of period into the active buffer at once (boot, a zeroed exo_control_t);

@@ -40,6 +40,13 @@
 #define EXO_NUMBER_FORMAT_FLOAT 1
 {% else %}
 #define EXO_NUMBER_FORMAT_FIXED 1
+/* the gains' word: 16 (int16), or 8 (int8 mantissas, the velocity half weighted by
+ * 2^EXO_K_VEL_SHIFT): a row's force is -floor((sum_pos m x + 2^e sum_vel m x + 2^(q-1)) / 2^q)
+ * clamped, q = K_shift[period] */
+#define EXO_GAIN_BITS {{ gain_bits }}
+{% if gain_bits == 8 %}
+#define EXO_K_VEL_SHIFT {{ k_vel_shift }}
+{% endif %}
 {% if k_shift_all is not none %}
 #define EXO_K_SHIFT_ALL {{ k_shift_all }} /* every period's K_shift (the AVR kernel unrolls it) */
 {% endif %}
@@ -111,7 +118,7 @@ typedef struct {
     int32_t duty_offset;                 /* force offset added back (if compensated) + rounding */
 {% if number_format == "float" %}
     float K[EXO_NP][EXO_NU][EXO_NX];     /* force LSB per state LSB */
-{% else %}
+{% elif gain_bits == 16 %}
     int16_t K[EXO_NP][EXO_NU][EXO_NX];   /* force LSB per state LSB, * 2^K_shift[period] */
 {% endif %}
     int16_t K_shift[EXO_NP];
@@ -124,14 +131,14 @@ typedef struct {
     uint16_t adc_max;
     int16_t pos_limit;                   /* clamp of the position estimate */
     int16_t vel_limit;                   /* clamp of the velocity estimate */
+{% if number_format != "float" and gain_bits == 8 %}
+    int8_t K[EXO_NP][EXO_NU][EXO_NX];    /* force LSB per state LSB * 2^K_shift / w_j */
+{% endif %}
     uint8_t design_hash[32];
 } exo_tables_t;
 
-#ifdef EXO_DESIGN_DEFINE_TABLES
-const exo_tables_t HAL_FLASH exo_tables = {
-    { {{ dwell_ticks | join(', ') }} },
-    {{ duty_gain }}l,
-    {{ duty_offset }}l,
+{# the gains' initializer: first (16-bit, float) or last before the hash (8-bit) #}
+{% macro gain_table() %}
     {
 {% for period in K_rows %}
         { /* period {{ loop.index0 }}, shift {{ K_shift[loop.index0] }} */
@@ -141,6 +148,14 @@ const exo_tables_t HAL_FLASH exo_tables = {
         },
 {% endfor %}
     },
+{% endmacro %}
+#ifdef EXO_DESIGN_DEFINE_TABLES
+const exo_tables_t HAL_FLASH exo_tables = {
+    { {{ dwell_ticks | join(', ') }} },
+    {{ duty_gain }}l,
+    {{ duty_offset }}l,
+{% if gain_bits == 16 or number_format == "float" %}
+{{ gain_table() }}{% endif %}
     { {{ K_shift | join(', ') }} },
     { {{ masks | join(', ') }} },
     { {{ order | join(', ') }} },
@@ -151,6 +166,8 @@ const exo_tables_t HAL_FLASH exo_tables = {
     {{ adc_max }},
     {{ pos_limit }},
     {{ vel_limit }},
+{% if number_format != "float" and gain_bits == 8 %}
+{{ gain_table() }}{% endif %}
     { {{ hash_bytes | join(', ') }} },
 };
 #else

@@ -47,6 +47,64 @@ int main(void) {
             bad = 1;
         }
     }
+#if EXO_GAIN_BITS == 8
+    /* the 8-bit kernel on chains of groups (4, 2, 4+4, 4+2 rows) of consecutive rows of the
+     * m table sharing one x, each row's constant term (the rounding's place) chosen in Python
+     * so that a = that term + sum_pos m x + 2^e sum_vel m x lies anywhere the quantiser's
+     * bound allows (the clamp's edges, the bound's ends) while the kernel's sums of offset
+     * terms wrap modulo 2^32; the block built here from the layout hal_gain_rows documents */
+    static int16_t blk[1 + 2 * (2 * EXO_NX + 13)];
+    static int16_t x8[EXO_NX];
+    static const uint8_t chains[4][2] = {{4, 0}, {2, 0}, {4, 4}, {4, 2}};
+    for (int i = 0; i < N_G8 && !bad; i++, n++) {
+        const uint8_t ch = pgm_read_byte(&g8_case[i][0]), q = pgm_read_byte(&g8_case[i][1]);
+        const uint8_t xi = pgm_read_byte(&g8_case[i][2]), mi = pgm_read_byte(&g8_case[i][3]);
+        for (uint8_t j = 0; j < EXO_NX; j++) {
+            x8[j] = (int16_t)pgm_read_word(&g8_x[xi][j]);
+        }
+        int16_t *b = blk;
+        *b++ = chains[ch][0];
+        uint8_t row = 0;
+        int16_t *res[2];
+        for (uint8_t gi = 0; gi < 2 && chains[ch][gi]; gi++) {
+            const uint8_t g = chains[ch][gi];
+            uint8_t *vel = (uint8_t *)b;
+            int16_t *start = &b[g * EXO_NMASS / 2u];
+            uint8_t *pos = (uint8_t *)&start[2u * g];
+            for (uint8_t h = 0; h < g; h++, row++) {
+                int32_t sum = 0;
+                for (uint8_t j = 0; j < EXO_NX; j++) {
+                    const int8_t m = (int8_t)pgm_read_byte(&g8_m[mi + row][j]);
+                    const uint8_t kb = (uint8_t)((uint8_t)m ^ 0x80u);
+                    if (j < EXO_NMASS) {
+                        pos[g * j + h] = kb;
+                        sum += m;
+                    } else {
+                        vel[g * (j - EXO_NMASS) + h] = kb;
+                        sum += (int32_t)m * (1L << EXO_K_VEL_SHIFT);
+                    }
+                }
+                const uint32_t bias = pgm_read_dword(&g8_extra[i][row]) - (uint32_t)sum * 32768u;
+                start[2u * h] = (int16_t)(uint16_t)bias;
+                start[2u * h + 1u] = (int16_t)(uint16_t)(bias >> 16);
+            }
+            int16_t *tail = &b[g * EXO_NX / 2u + 2u * g];
+            const uint8_t next = gi == 0 ? chains[ch][1] : 0;
+            *tail = (int16_t)(uint16_t)(q | (uint16_t)next << 8);
+            res[gi] = &tail[1];
+            b = &tail[1u + g];
+        }
+        hal_gain_rows(blk, x8);
+        for (uint8_t r = 0; r < row && !bad; r++) {
+            const int16_t got = r < chains[ch][0] ? res[0][r] : res[1][r - chains[ch][0]];
+            const int16_t want = (int16_t)pgm_read_word(&g8_want[i][r]);
+            if (got != want) {
+                fail("gain8_rows", i * 8 + r, got, want);
+                bad = 1;
+            }
+        }
+    }
+#else
     /* the gain product's kernel on chains of groups (4, 2, 4+4, 4+2 rows: the sum of x'
      * once in the first group or a pass of its own, reused by the next) of consecutive
      * extreme and random rows sharing the first row's x, every starting value different
@@ -103,6 +161,7 @@ int main(void) {
             }
         }
     }
+#endif
     exo_estimator_t e;
     exo_estimator_load(&e, &exo_tables);
     for (int i = 0; i < N_EST && !bad; i++, n++) {

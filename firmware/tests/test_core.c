@@ -86,6 +86,10 @@ static const exo_tables_t *T;
 static double k_real(uint8_t p, uint8_t r, uint8_t j) {
 #if defined(EXO_NUMBER_FORMAT_FLOAT)
     return T->K[p][r][j];
+#elif EXO_GAIN_BITS == 8
+    /* the velocity half weighted by 2^EXO_K_VEL_SHIFT */
+    return T->K[p][r][j] * (j < EXO_NMASS ? 1.0 : pow(2.0, EXO_K_VEL_SHIFT)) /
+           pow(2.0, T->K_shift[p]);
 #else
     return T->K[p][r][j] / pow(2.0, T->K_shift[p]);
 #endif

@@ -23,27 +23,9 @@ from typing import Any
 import numpy as np
 
 from designer.exceptions import ExoUserError
+from firmware.timing import step_budget_cycles
 
-__all__ = ["STEP_BUDGET_CYCLES", "STEP_GROWTH_ALLOWED", "STEP_MEASURED_CYCLES", "register",
-           "step_growth", "timing_summary"]
-
-STEP_BUDGET_CYCLES = 8000  # 0.5 ms at 16 MHz: 25 % of a 500 Hz period (DESIGN.md budgets)
-# The budget is not met with the estimator inside the step (issue 6): measured 2026-12-13,
-# the longest step of the 8-ESA default design is 10 283 cycles and of the rotation fixture
-# 10 296 (kernel 6 763-6 859, estimate 2 469).  Until the budget holds, the tests fail a
-# change that makes the step longer than this by more than STEP_GROWTH_ALLOWED.
-STEP_MEASURED_CYCLES = 10_296
-STEP_GROWTH_ALLOWED = 0.01
-
-
-def step_growth(harness: dict[str, Any], rate_hz: float) -> str | None:
-    """Why the run's longest step is over STEP_MEASURED_CYCLES + STEP_GROWTH_ALLOWED, or None."""
-    s = timing_summary(harness, rate_hz)["step_cycles"]
-    ceiling = STEP_MEASURED_CYCLES * (1.0 + STEP_GROWTH_ALLOWED)
-    if s["max"] <= ceiling:
-        return None
-    return (f"exo_app_tick's longest step is {s['max']} cycles, over {ceiling:.0f} "
-            f"({STEP_MEASURED_CYCLES} measured + {100 * STEP_GROWTH_ALLOWED:g} %)")
+__all__ = ["register", "timing_summary"]
 
 
 def register(subparsers: Any) -> None:
@@ -78,11 +60,12 @@ def timing_summary(rep: dict[str, Any], rate_hz: float) -> dict[str, Any]:
     f_cpu = float(rep["f_cpu"])
     step = rep["step"]
     period = f_cpu / rate_hz
+    budget = step_budget_cycles(rate_hz)
     irq = rep["interrupts"]
     return {
         "step_cycles": {k: step[k] for k in ("count", "min", "median", "max")},
-        "step_budget_cycles": STEP_BUDGET_CYCLES,
-        "step_within_budget": step["count"] > 0 and step["max"] <= STEP_BUDGET_CYCLES,
+        "step_budget_cycles": budget,
+        "step_within_budget": step["count"] > 0 and step["max"] <= budget,
         "cpu_load_at_rate": {
             "median": step["median"] / period,
             "max": step["max"] / period,

@@ -34,6 +34,69 @@ static inline int16_t hal_gain_out(int32_t acc, uint8_t q) {
     return (int16_t)-acc;
 }
 
+#if defined(EXO_GAIN_BITS) && EXO_GAIN_BITS == 8
+/* A row's force from its 8-bit-gain accumulator, as the AVR's byte shift computes it:
+ * floor(a / 2^q) is the low three bytes of floor(a / 2^q) (q < 4), the top three bytes of
+ * a 2^(8 - q) modulo 2^32 (4 <= q < 8) or of a / 2^(q - 8), clamped to +-EXO_FORCE_LIMIT,
+ * negated (the same as hal_gain_out(a, q) whenever -2^31 <= a 2^max(0, 8 - q) < 2^31, the
+ * quantiser's bound). */
+static inline int16_t hal_gain_out8(uint32_t acc, uint8_t q) {
+    /* gcc converts out-of-range unsigned to signed modulo 2^32 */
+    const int32_t v = q < 4u   ? (int32_t)((uint32_t)((int32_t)acc >> q) << 8) >> 8
+                      : q < 8u ? (int32_t)(acc << (8u - q)) >> 8
+                               : (int32_t)acc >> q;
+    if (v > EXO_FORCE_LIMIT) {
+        return (int16_t)-EXO_FORCE_LIMIT;
+    }
+    if (v < -EXO_FORCE_LIMIT) {
+        return (int16_t)EXO_FORCE_LIMIT;
+    }
+    return (int16_t)-v;
+}
+
+/* The gain product's kernel for 8-bit gains (portable reference of the AVR assembly, the
+ * same result bit for bit).  blk, int16 words: the first group's G (4 or 2), then per group,
+ * as bytes: the velocity gains (m + 128 as uint8 at G (j - EXO_NMASS) + h), the G rows'
+ * starting values (uint32 in two words, low first), the position gains (m + 128 at G j + h),
+ * a tail word (low byte q, high byte the next group's G, 0 after the last), G result words:
+ * result[h] = hal_gain_out8(a_h, q), a_h = 2^e V_h + start[h] + P_h - W modulo 2^32 with
+ * V_h, P_h = sum k' (x + 2^15) over the velocity and the position half, e = EXO_K_VEL_SHIFT,
+ * W = 128 (2^e sum_vel (x + 2^15) + sum_pos (x + 2^15)).  k' x' = m x + 2^15 m + 128 x':
+ * the caller's start -2^15 (sum_pos m + 2^e sum_vel m) and W cancel the offsets. */
+static inline void hal_gain_rows(int16_t *blk, const int16_t *x) {
+    uint32_t s = 0;
+    for (uint8_t j = EXO_NMASS; j < EXO_NX; j++) {
+        s += (uint16_t)x[j] ^ 0x8000u;
+    }
+    s <<= EXO_K_VEL_SHIFT;
+    for (uint8_t j = 0; j < EXO_NMASS; j++) {
+        s += (uint16_t)x[j] ^ 0x8000u;
+    }
+    const uint32_t w = s << 7;
+    uint8_t g = (uint8_t)blk[0];
+    int16_t *b = &blk[1];
+    while (g == 2u || g == 4u) {
+        const uint8_t *kv = (const uint8_t *)b;
+        const int16_t *start = &b[g * EXO_NMASS / 2u];
+        const uint8_t *kp = (const uint8_t *)&start[2u * g];
+        int16_t *tail = &b[g * EXO_NX / 2u + 2u * g];
+        for (uint8_t h = 0; h < g; h++) {
+            uint32_t a = 0;
+            for (uint8_t j = 0; j < EXO_NMASS; j++) {
+                a += (uint32_t)kv[g * j + h] * ((uint16_t)x[EXO_NMASS + j] ^ 0x8000u);
+            }
+            a <<= EXO_K_VEL_SHIFT;
+            a += (uint16_t)start[2u * h] | (uint32_t)(uint16_t)start[2u * h + 1u] << 16;
+            for (uint8_t j = 0; j < EXO_NMASS; j++) {
+                a += (uint32_t)kp[g * j + h] * ((uint16_t)x[j] ^ 0x8000u);
+            }
+            tail[1u + h] = hal_gain_out8(a - w, (uint8_t)*tail);
+        }
+        b = &tail[1u + g];
+        g = (uint8_t)((uint16_t)*tail >> 8);
+    }
+}
+#else
 /* The gain product's kernel (portable reference of the AVR assembly, the same result bit
  * for bit).  blk, int16 words: the first group's G (4 or 2), then per group: the G rows'
  * starting values (uint32, little-endian), their gains interleaved and offset (k[G j + h]
@@ -61,6 +124,7 @@ static inline void hal_gain_rows(int16_t *blk, const int16_t *x) {
         g = (uint8_t)(tail >> 8);
     }
 }
+#endif /* EXO_GAIN_BITS */
 
 /* n words from src to dst (the gain results into u); assembly on the AVR. */
 static inline void hal_copy_words(int16_t *dst, const int16_t *src, uint8_t n) {
