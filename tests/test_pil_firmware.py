@@ -181,3 +181,29 @@ def test_the_avr_build_computes_bit_for_bit_what_the_sil_build_computes(pil_and_
     assert al.offset is None  # the per-step provenance explained it, not a fixed offset
     assert al.frames >= 0.9 * res.trace.t.shape[0] / d.telemetry_decimation
     assert al.matched == al.frames, f"first mismatch at tick {al.first_mismatch_tick}: {al}"
+
+
+def test_the_60_s_scenario_runs_through_with_every_step_in_budget(tmp_path, capsys) -> None:
+    """Issue 6 item 5: `exo pil` runs the design's whole scenario (simulation.t_end_s = 60 s,
+    30 000 ticks) in CI, here at `--amplitude linear` (the largest disturbance with no
+    saturation: the config's 1 N, 6x the force range, takes a sensor out of its window within
+    0.02 s, after which the firmware is in the safe state), with no fault, every step within
+    the budget, and reports its speed (~27 Mcycles per wall second, ~55 per CPU second, on
+    this machine's 2 cores)."""
+    import json
+
+    from designer.cli import main
+    from firmware.testing import write_fixture
+
+    design = write_fixture(tmp_path / "design.json")
+    out = tmp_path / "pil"
+    rc = main(["pil", str(design), "--amplitude", "linear", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    rep = json.loads((out / "pil_report.json").read_text())
+    assert rep["ticks"] == 30_000 and rep["fault_word_max"] == 0
+    t = rep["timing"]
+    assert t["step_within_budget"] and t["step_cycles"]["count"] >= 30_000
+    assert t["simulated_s"] >= 60.0
+    assert t["mcycles_per_s"] > 5, t  # a stuck harness would crawl
+    assert "Mcycles/s wall" in text
