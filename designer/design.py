@@ -274,6 +274,9 @@ def run_design(
         overrides=dict(overrides or {}),
     )
     k_fw, gain_bits, fw_note = _firmware_gains(run)
+    # B and C select the ESAs to meet target_mu2 (a rotation weighs them instead)
+    target_mu2 = (cfg.design.target_mu2 if method in ("B", "C") and cfg.periods.count == 1
+                  else None)
     if progress is not None:
         progress(f"verifying {len(periods)} period(s): certificate, continuous simulation, "
                  f"sampled loop at {cfg.firmware.control_rate_hz} Hz with {fw_note}")
@@ -282,6 +285,7 @@ def run_design(
             model, cfg, np.asarray(_gamma(p.synthesis)), p.synthesis.P, p.synthesis.K,
             p.synthesis.alpha, mu0_claim=p.synthesis.mu0, mu1_claim=p.synthesis.mu1,
             K_firmware=None if k_fw is None else k_fw[j], gain_bits=gain_bits,
+            target_mu2=target_mu2,
         )
         for j, p in enumerate(periods)
     ]

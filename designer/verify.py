@@ -464,6 +464,9 @@ class PeriodVerification:
     # the firmware's quantised gain's own certificate (None: the firmware runs K itself)
     firmware_certificate: Certificate | None = None
     gain_bits: int | None = None
+    # design.target_mu2 when the selection was made to meet it (methods B and C): the
+    # firmware's gains must meet it too
+    target_mu2: float | None = None
 
     @property
     def reasons(self) -> list[str]:
@@ -474,6 +477,14 @@ class PeriodVerification:
                    else "set [firmware] number_format = \"float\"")
             out.append(f"the firmware's {self.gain_bits}-bit gains lose the certificate ("
                        + "; ".join(fc.reasons) + f"): {fix}")
+        elif (fc is not None and self.target_mu2 is not None
+              and not fc.mu**2 <= self.target_mu2 * (1 + BOUND_TOL)):
+            fix = ("set [firmware] gain_bits = 16" if self.gain_bits == 8
+                   else "set [firmware] number_format = \"float\"")
+            out.append(f"the firmware's {self.gain_bits}-bit gains certify mu^2 = "
+                       f"{fc.mu**2:.6g}, above design.target_mu2 = {self.target_mu2} that the "
+                       f"selection was made for (the designed gain: {self.certificate.mu**2:.6g})"
+                       f": {fix}, or raise design.target_mu2")
         c, s = self.continuous, self.sampled
         if not c.hurwitz:
             out.append(f"the closed loop is not Hurwitz (largest real part {c.max_real_eig:.3g})")
@@ -535,10 +546,12 @@ def verify_period(
     mu1_claim: float | None = None,
     K_firmware: object | None = None,
     gain_bits: int = 16,
+    target_mu2: float | None = None,
 ) -> PeriodVerification:
     """Certify, simulate and sample one period's design (see the module docstring); with
     ``K_firmware`` (the firmware's quantised gain, of ``gain_bits``-bit words) certify that
-    gain as well and run the sampled loop with it."""
+    gain as well and run the sampled loop with it, and hold it to ``target_mu2`` when the
+    design was made to meet one."""
     perf = cfg.performance
     cert = certify_point(
         model,
@@ -561,6 +574,7 @@ def verify_period(
     return PeriodVerification(
         certificate=cert, continuous=cont, sampled=samp, sampled_traces=straces,
         firmware_certificate=fw_cert, gain_bits=None if K_firmware is None else gain_bits,
+        target_mu2=target_mu2,
     )
 
 

@@ -311,6 +311,25 @@ def test_the_firmware_gain_is_certified_with_its_own_lyapunov_matrix() -> None:
                                                                **kw).mu, rel=1e-2)
 
 
+def test_a_firmware_gain_above_the_target_fails_verification() -> None:
+    """Method B/C chose the selection to meet design.target_mu2: the gains the board runs
+    must meet it too, not only the designed ones."""
+    g = _gamma(PAIR)
+    P = _lyapunov_P(MODEL, K_PAIR, ALPHA)
+    rng = np.random.default_rng(1)
+    Kq = K_PAIR * (1 + 2e-2 * rng.choice([-1.0, 1.0], size=K_PAIR.shape))
+    free = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA, K_firmware=Kq, gain_bits=8)
+    mu2 = free.firmware_certificate.mu ** 2
+    assert free.passed, free.reasons
+    ok = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA, K_firmware=Kq, gain_bits=8,
+                       target_mu2=1.01 * mu2)
+    assert ok.passed, ok.reasons
+    tight = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA, K_firmware=Kq, gain_bits=8,
+                          target_mu2=0.99 * mu2)
+    assert not tight.passed
+    assert any("above design.target_mu2" in r and "gain_bits = 16" in r for r in tight.reasons)
+
+
 def test_a_firmware_gain_that_loses_the_certificate_fails_verification() -> None:
     g = _gamma(PAIR)
     P = _lyapunov_P(MODEL, K_PAIR, ALPHA)
