@@ -31,7 +31,13 @@ from designer.export import (
     write_output_dir,
 )
 from designer.model import Model, build_model
-from designer.report import FIGURES, plot_curve, plot_traces, render_report
+from designer.report import (
+    FIGURES,
+    plot_curve,
+    plot_estimator_sweep,
+    plot_traces,
+    render_report,
+)
 from designer.verify import PeriodVerification, require_passed, verify_period
 
 __all__ = ["METHODS", "DesignRun", "PeriodDesign", "run_design", "summary", "write_design"]
@@ -406,6 +412,11 @@ def write_design(run: DesignRun, out_dir: Path) -> Path:
         if doc.get("curve"):
             plot_curve(path.parent / FIGURES["curve"], doc["curve"], run.method)
             figures.append(FIGURES["curve"])
+        sweep = doc["verification"]["sampled"].get("estimator_sweep")
+        if sweep:
+            plot_estimator_sweep(path.parent / FIGURES["estimator"], sweep,
+                                 run.cfg.firmware.estimator_bandwidth_hz)
+            figures.append(FIGURES["estimator"])
 
     writers = {
         "design.json": lambda p: p.write_text(design_json_text(doc)),

@@ -34,6 +34,7 @@ FIGURES = {
     "u": "fig_u.png",
     "x1": "fig_x1.png",
     "curve": "fig_curve.png",
+    "estimator": "fig_estimator.png",
 }
 
 
@@ -51,6 +52,31 @@ def _noise_rows(noise: Mapping[str, Any] | None, adc: Mapping[str, Any]) -> list
         ["-> largest velocity-estimate noise, RMS [m/s]",
          _fmt(noise["max_velocity_estimate_rms_m_s"])],
         ["-> largest mass position noise, RMS [m]", _fmt(noise["max_position_rms_m"])],
+    ]
+
+
+def _sweep_lines(sweep: Sequence[Mapping[str, Any]] | None, configured_hz: float
+                 ) -> list[str]:
+    """The estimator bandwidth's trade-off (designer/estimator_choice.py), informative."""
+    if not sweep:
+        return []
+
+    def noise(p: Mapping[str, Any]) -> str:
+        f = p["max_force_rms_fraction"]
+        return "unstable" if f is None or not math.isfinite(f) else f"{100 * f:.3g} %"
+
+    rows = [[f"{p['bandwidth_hz']:g}" + (" (configured)" if p["bandwidth_hz"] == configured_hz
+                                          else ""),
+             _fmt(p["spectral_radius"], 6), _fmt(p["spectral_radius_delayed"], 6), noise(p)]
+            for p in sweep]
+    return [
+        f"The estimator bandwidth's trade-off for these gains (configured {configured_hz:g} "
+        "Hz): a slower filter lags, which the board's delay can make unstable; a faster one "
+        "passes more of the sensors' noise to the forces:",
+        "",
+        _table(["bandwidth [Hz]", "spectral radius", "with the delay",
+                "largest force noise RMS (of the range)"], rows),
+        "",
     ]
 
 
@@ -151,6 +177,38 @@ def plot_traces(
     two_panels("u", "u", "||u|| [N]", "input norm ||u(t)|| (cf. paper Fig. 6)")
     two_panels("x1", "x1", "x1 [m]", "first state x1(t) (cf. paper Fig. 7)")
     return written
+
+
+def plot_estimator_sweep(path: Path, sweep: Sequence[Mapping[str, Any]],
+                         configured_hz: float) -> None:
+    """Stability with the board's delay and force noise against the estimator bandwidth."""
+    bw = [p["bandwidth_hz"] for p in sweep]
+    fig = Figure(figsize=(7, 6))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    top.plot(bw, [p["spectral_radius"] for p in sweep], "o-", label="without delay")
+    delayed = [p["spectral_radius_delayed"] for p in sweep]
+    if any(d is not None and math.isfinite(d) for d in delayed):
+        top.plot(bw, [math.nan if d is None else d for d in delayed], "s--",
+                 label="with the board's loop delay")
+    top.axhline(1.0, color="k", lw=0.8, ls=":")
+    top.set_ylabel("spectral radius (< 1: stable)")
+    top.set_title("the estimator bandwidth: stability against force noise")
+    top.legend(fontsize=8)
+    top.grid(alpha=0.3)
+    noise = [100 * p["max_force_rms_fraction"] if p["max_force_rms_fraction"] is not None
+             and math.isfinite(p["max_force_rms_fraction"]) else math.nan for p in sweep]
+    bottom.plot(bw, noise, "o-", color="C2")
+    bottom.set_ylabel("largest force noise, RMS [% of range]")
+    bottom.set_xlabel("firmware.estimator_bandwidth_hz [Hz] (unstable points omitted)")
+    finite = [n for n in noise if math.isfinite(n) and n > 0]
+    if finite and max(finite) > 20 * min(finite):  # near the stability edge noise soars
+        bottom.set_yscale("log")
+    bottom.grid(alpha=0.3)
+    for ax in (top, bottom):
+        ax.axvline(configured_hz, color="C3", lw=1, label="configured")
+    bottom.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def plot_curve(path: Path, curve: Sequence[Sequence[float]], method: str) -> None:
@@ -370,6 +428,7 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
             ],
         ),
         "",
+        *_sweep_lines(smp.get("estimator_sweep"), cfg["firmware"]["estimator_bandwidth_hz"]),
     ]
     if smp["saturates"] and not smp["saturation_judged"]:
         out += [

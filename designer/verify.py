@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from designer.certificate import lyapunov_for_gain
 from designer.config import Config
 from designer.estimator import AlphaBeta, alpha_beta_gains
+from designer.estimator_choice import BANDWIDTHS_HZ, BandwidthPoint, estimator_sweep
 from designer.exceptions import DesignDimension, VerificationFailed
 from designer.lmi import disturbed_channels
 from designer.model import Model, selection_vector
@@ -329,6 +330,8 @@ class SampledCheck:
     # informative: the forces' and the estimate's RMS response to the sensors' noise
     # (designer/noise.py), in the loop with the board's delay where it is modelled
     noise: NoiseResponse | None = None
+    # informative: the same loop for other estimator bandwidths (designer/estimator_choice.py)
+    estimator_sweep: list[BandwidthPoint] = field(default_factory=list)
 
     @property
     def delay_failure(self) -> str | None:
@@ -386,9 +389,13 @@ def check_sampled(
     if delay <= gains.Ts:  # NaN (no model) compares False; beyond Ts the step overruns
         radius_delayed = spectral_radius(augmented_loop(model, Kuse, g, gains, delay_s=delay))
     f_max = cfg.actuator.max_force_N
-    noise = sensor_noise_response(
-        model, Kuse, g, gains, sensor_rms_m=fw.adc.noise_counts_rms * fw.adc.metres_per_count,
-        force_range_N=f_max, delay_s=delay if radius_delayed < 1 else 0.0)
+    sensor_rms = fw.adc.noise_counts_rms * fw.adc.metres_per_count
+    noise = sensor_noise_response(model, Kuse, g, gains, sensor_rms_m=sensor_rms,
+                                  force_range_N=f_max,
+                                  delay_s=delay if radius_delayed < 1 else 0.0)
+    sweep = estimator_sweep(model, Kuse, g, rate_hz=gains.rate_hz, delay_s=delay,
+                            sensor_rms_m=sensor_rms, force_range_N=f_max,
+                            bandwidths_hz=tuple(sorted({*BANDWIDTHS_HZ, gains.bandwidth_hz})))
     amp = sim.disturbance_amplitude_N
     tol = sim.sampled_mu_tolerance
     kw = dict(t_end=sim.t_end_s, amplitude=amp, omega=sim.disturbance_omega_rad_s)
@@ -438,6 +445,7 @@ def check_sampled(
         loop_delay_s=delay,
         spectral_radius_delayed=radius_delayed,
         noise=noise,
+        estimator_sweep=sweep,
     )
     return check, traces
 

@@ -46,7 +46,7 @@ def _exo(args: list[str], cwd: Path, timeout: float = 600) -> subprocess.Complet
 
 def _check_artefact(out: Path, n_u: int, n_x: int, *, bounds_ordered: bool = True) -> dict:
     for name in ("design.json", "report.md", "design.mat", "fig_norms.png", "fig_u.png",
-                 "fig_x1.png"):
+                 "fig_x1.png", "fig_estimator.png"):
         assert (out / name).is_file(), name
     assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
     doc = json.loads((out / "design.json").read_text())
@@ -92,6 +92,14 @@ def _check_artefact(out: Path, n_u: int, n_x: int, *, bounds_ordered: bool = Tru
     report = (out / "report.md").read_text()
     assert doc["hash"] in report and "Differences from the paper" in report
     assert "![fig_norms.png](fig_norms.png)" in report
+    # the estimator bandwidth's trade-off for the firmware's gains: the configured
+    # bandwidth's point is the verified loop itself
+    assert "![fig_estimator.png](fig_estimator.png)" in report
+    smp = doc["verification"]["sampled"]
+    bw = doc["config"]["firmware"]["estimator_bandwidth_hz"]
+    (here,) = [p for p in smp["estimator_sweep"] if p["bandwidth_hz"] == bw]
+    assert here["spectral_radius"] == smp["spectral_radius"]
+    assert here["max_force_rms_N"] == smp["noise"]["max_force_rms_N"]
     return doc
 
 

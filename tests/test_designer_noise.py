@@ -94,3 +94,31 @@ def test_an_unstable_loop_has_no_noise_response() -> None:
     K, g = _lqr_pair()
     assert sensor_noise_response(MODEL, -K, g, alpha_beta_gains(40.0, 500), sensor_rms_m=SIGMA,
                                  force_range_N=F_RANGE) is None
+
+
+def test_estimator_sweep_is_the_loop_at_each_bandwidth() -> None:
+    """Each point is the sampled loop at that bandwidth (spectral radius with and without the
+    delay, the noise where it is stable); bandwidths at or beyond Nyquist are left out."""
+    from designer.estimator_choice import estimator_sweep
+    from designer.sampled import augmented_loop, spectral_radius
+
+    K, g = _lqr_pair()
+    delay = 0.9e-3
+    pts = estimator_sweep(MODEL, K, g, rate_hz=500.0, delay_s=delay, sensor_rms_m=SIGMA,
+                          force_range_N=F_RANGE, bandwidths_hz=(10.0, 40.0, 249.0, 250.0))
+    assert [p.bandwidth_hz for p in pts] == [10.0, 40.0, 249.0]
+    for p in pts:
+        gains = alpha_beta_gains(p.bandwidth_hz, 500.0)
+        assert p.spectral_radius == spectral_radius(augmented_loop(MODEL, K, g, gains))
+        assert p.spectral_radius_delayed == spectral_radius(
+            augmented_loop(MODEL, K, g, gains, delay_s=delay))
+        if p.spectral_radius < 1 and p.spectral_radius_delayed < 1:
+            r = sensor_noise_response(MODEL, K, g, gains, sensor_rms_m=SIGMA,
+                                      force_range_N=F_RANGE, delay_s=delay)
+            assert r is not None and p.max_force_rms_N == r.max_force_rms_N
+        else:
+            assert p.max_force_rms_N == np.inf
+    # no delay model (NaN): the undelayed loop only
+    (nd,) = estimator_sweep(MODEL, K, g, rate_hz=500.0, delay_s=float("nan"),
+                            sensor_rms_m=SIGMA, force_range_N=F_RANGE, bandwidths_hz=(40.0,))
+    assert np.isnan(nd.spectral_radius_delayed) and np.isfinite(nd.max_force_rms_N)
