@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from designer.exceptions import ExoUserError
 from firmware.design_io import FirmwareDesign
-from firmware.timing import step_budget_cycles, step_cycles
+from firmware.timing import kernel8_cycles, step_budget_cycles, step_cycles
 
 __all__ = [
     "EST_Q",
@@ -172,9 +172,18 @@ def gain_bits_for(d: FirmwareDesign, pos_shift: int) -> tuple[int, str]:
     if step16 <= budget:
         return 16, (f"auto: 16-bit gains, step ~{step16} cycles within the {budget}-cycle "
                     "budget")
-    step8 = step_cycles(active, d.n_x, d.n_mass, pos_shift, gain_bits=8)
     return 8, (f"auto: 8-bit gains, the step with 16-bit gains (~{step16} cycles) exceeds the "
-               f"{budget}-cycle budget; with 8-bit ~{step8}")
+               f"{budget}-cycle budget")
+
+
+def step8_note(d: FirmwareDesign, pos_shift: int, vel_shift: int, shifts: list[int]) -> str:
+    """The 8-bit step of the slowest period (its e and q known), against the budget."""
+    step = max(step_cycles(sum(g), d.n_x, d.n_mass, pos_shift,
+                           kernel=kernel8_cycles(sum(g), d.n_x, vel_shift, q))
+               for g, q in zip(d.gamma, shifts, strict=True))
+    budget = step_budget_cycles(float(d.firmware["control_rate_hz"]))
+    verdict = "within" if step <= budget else "OVER"
+    return f"the step with 8-bit gains ~{step} cycles, {verdict} the {budget}-cycle budget"
 
 
 @dataclass(frozen=True)
@@ -276,6 +285,8 @@ def quantise(d: FirmwareDesign, pwm_top: int) -> FixedFormat:
     K_int = [t[0] for t in tables]
     K_shift = [t[1] for t in tables]
     accs = [t[2] for t in tables]
+    if bits == 8:
+        reason += "; " + step8_note(d, pos_shift, e, K_shift)
     errs = []
     for K, Kq, q in zip(d.K, K_int, K_shift, strict=True):
         back = Kq.astype(np.float64) * weights / 2.0**q * force_lsb / state_lsb

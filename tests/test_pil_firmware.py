@@ -79,6 +79,19 @@ def test_control_step_fits_the_cycle_budget_with_all_eight_esas(pil_and_sil) -> 
     assert tm["step_within_budget"]
 
 
+def test_the_cycle_model_is_the_measured_kernel(pil_and_sil) -> None:
+    """firmware/timing.py decides the gain word ("auto") and the designer's loop delay from
+    its cycle model: it must be what the real binary does, and on the safe side."""
+    from firmware.timing import kernel8_cycles
+
+    res = pil_and_sil["res"]
+    fmt = res.build.generated.fmt
+    d = res.design
+    prof = {p["function"]: p["cycles"] for p in res.harness["max_step_profile"]}
+    model = kernel8_cycles(d.n_u, d.n_x, fmt.K_vel_shift, fmt.K_shift[0])
+    assert prof["hal_gain_rows"] <= model <= 1.02 * prof["hal_gain_rows"], (prof, model)
+
+
 def test_the_step_holds_the_estimate_and_the_gain_product(pil_and_sil) -> None:
     """What the budget measures is the step the issue names: the estimator runs inside
     exo_app_tick (hal_estimate), not in the idle time before it, as does u = -K x
