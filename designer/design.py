@@ -415,7 +415,8 @@ def write_design(run: DesignRun, out_dir: Path) -> Path:
         sweep = doc["verification"]["sampled"].get("estimator_sweep")
         if sweep:
             plot_estimator_sweep(path.parent / FIGURES["estimator"], sweep,
-                                 run.cfg.firmware.estimator_bandwidth_hz)
+                                 run.cfg.firmware.estimator_bandwidth_hz,
+                                 doc["periods"][0]["mu"])
             figures.append(FIGURES["estimator"])
 
     writers = {

@@ -38,6 +38,18 @@ FIGURES = {
 }
 
 
+def _board_rows(board: Mapping[str, Any] | None, mu: float) -> list[list[Any]]:
+    """The certified bound of the board's loop (designer/board_certificate.py)."""
+    if board is None:
+        return []
+    where = (f"{1e3 * board['delay_s']:.2f} ms delay" if board["delay_s"] > 0
+             else "no delay model")
+    return [[f"certified mu of the board's loop (sampled, estimated, firmware gains, {where}; "
+             "linear): every instant / the ticks / against the design's mu",
+             f"{_fmt(board['mu_board'])} / {_fmt(board['mu_ticks'])} / "
+             f"{board['mu_board'] / mu:.3g}x"]]
+
+
 def _noise_rows(noise: Mapping[str, Any] | None, adc: Mapping[str, Any]) -> list[list[Any]]:
     """The sensors' noise through the loop (designer/noise.py), informative."""
     if noise is None:
@@ -67,15 +79,17 @@ def _sweep_lines(sweep: Sequence[Mapping[str, Any]] | None, configured_hz: float
 
     rows = [[f"{p['bandwidth_hz']:g}" + (" (configured)" if p["bandwidth_hz"] == configured_hz
                                           else ""),
-             _fmt(p["spectral_radius"], 6), _fmt(p["spectral_radius_delayed"], 6), noise(p)]
+             _fmt(p["spectral_radius"], 6), _fmt(p["spectral_radius_delayed"], 6),
+             _fmt(p.get("mu_board")), noise(p)]
             for p in sweep]
     return [
         f"The estimator bandwidth's trade-off for these gains (configured {configured_hz:g} "
-        "Hz): a slower filter lags, which the board's delay can make unstable; a faster one "
-        "passes more of the sensors' noise to the forces:",
+        "Hz): a slower filter lags, which costs the board's loop performance and, with its "
+        "delay, stability; a faster one passes more of the sensors' noise to the forces:",
         "",
         _table(["bandwidth [Hz]", "spectral radius", "with the delay",
-                "largest force noise RMS (of the range)"], rows),
+                "certified mu of the board's loop", "largest force noise RMS (of the range)"],
+               rows),
         "",
     ]
 
@@ -180,19 +194,20 @@ def plot_traces(
 
 
 def plot_estimator_sweep(path: Path, sweep: Sequence[Mapping[str, Any]],
-                         configured_hz: float) -> None:
-    """Stability with the board's delay and force noise against the estimator bandwidth."""
+                         configured_hz: float, mu: float) -> None:
+    """The board's certified performance and force noise against the estimator bandwidth."""
     bw = [p["bandwidth_hz"] for p in sweep]
     fig = Figure(figsize=(7, 6))
     top, bottom = fig.subplots(2, 1, sharex=True)
-    top.plot(bw, [p["spectral_radius"] for p in sweep], "o-", label="without delay")
-    delayed = [p["spectral_radius_delayed"] for p in sweep]
-    if any(d is not None and math.isfinite(d) for d in delayed):
-        top.plot(bw, [math.nan if d is None else d for d in delayed], "s--",
-                 label="with the board's loop delay")
-    top.axhline(1.0, color="k", lw=0.8, ls=":")
-    top.set_ylabel("spectral radius (< 1: stable)")
-    top.set_title("the estimator bandwidth: stability against force noise")
+
+    def finite(v: Any) -> float:
+        return v if v is not None and math.isfinite(v) else math.nan
+
+    top.plot(bw, [finite(p.get("mu_board")) for p in sweep], "o-",
+             label="certified mu of the board's loop")
+    top.axhline(mu, color="k", lw=0.8, ls=":", label=f"the design's mu = {mu:.4g}")
+    top.set_ylabel("mu (||p|| / rho)")
+    top.set_title("the estimator bandwidth: the board's performance against force noise")
     top.legend(fontsize=8)
     top.grid(alpha=0.3)
     noise = [100 * p["max_force_rms_fraction"] if p["max_force_rms_fraction"] is not None
@@ -410,6 +425,7 @@ def render_report(doc: Mapping[str, Any], figures: Sequence[str]) -> str:
                 ["the board's loop delay [ms] (sample age + step, firmware/timing.py)",
                  _fmt(None if smp.get("loop_delay_s") is None else 1e3 * smp["loop_delay_s"])],
                 ["spectral radius with that delay", _fmt(smp.get("spectral_radius_delayed"))],
+                *_board_rows(smp.get("board"), doc["periods"][0]["mu"]),
                 *_noise_rows(smp.get("noise"), cfg["firmware"]["adc"]),
                 ["mu_sampled = max ||p_k|| / rho", smp["mu_sampled"]],
                 ["continuous simulation max ||p|| / rho", smp["mu_continuous_sim"]],

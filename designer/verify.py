@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from designer.board_certificate import BoardBound, board_bound
 from designer.certificate import lyapunov_for_gain
 from designer.config import Config
 from designer.estimator import AlphaBeta, alpha_beta_gains
@@ -332,6 +333,8 @@ class SampledCheck:
     noise: NoiseResponse | None = None
     # informative: the same loop for other estimator bandwidths (designer/estimator_choice.py)
     estimator_sweep: list[BandwidthPoint] = field(default_factory=list)
+    # informative: the certified bound of the board's linear loop (designer/board_certificate)
+    board: BoardBound | None = None
 
     @property
     def delay_failure(self) -> str | None:
@@ -393,8 +396,11 @@ def check_sampled(
     noise = sensor_noise_response(model, Kuse, g, gains, sensor_rms_m=sensor_rms,
                                   force_range_N=f_max,
                                   delay_s=delay if radius_delayed < 1 else 0.0)
+    board = (board_bound(model, Kuse, g, gains, rho=perf.rho,
+                         delay_s=delay if radius_delayed < 1 else 0.0)
+             if radius < 1 and not radius_delayed >= 1 else None)
     sweep = estimator_sweep(model, Kuse, g, rate_hz=gains.rate_hz, delay_s=delay,
-                            sensor_rms_m=sensor_rms, force_range_N=f_max,
+                            rho=perf.rho, sensor_rms_m=sensor_rms, force_range_N=f_max,
                             bandwidths_hz=tuple(sorted({*BANDWIDTHS_HZ, gains.bandwidth_hz})))
     amp = sim.disturbance_amplitude_N
     tol = sim.sampled_mu_tolerance
@@ -446,6 +452,7 @@ def check_sampled(
         spectral_radius_delayed=radius_delayed,
         noise=noise,
         estimator_sweep=sweep,
+        board=board,
     )
     return check, traces
 

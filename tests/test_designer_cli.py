@@ -100,6 +100,9 @@ def _check_artefact(out: Path, n_u: int, n_x: int, *, bounds_ordered: bool = Tru
     (here,) = [p for p in smp["estimator_sweep"] if p["bandwidth_hz"] == bw]
     assert here["spectral_radius"] == smp["spectral_radius"]
     assert here["max_force_rms_N"] == smp["noise"]["max_force_rms_N"]
+    # the board's loop has its own certified bound, the same one the sweep gives there
+    assert here["mu_board"] == smp["board"]["mu_board"] >= smp["board"]["mu_ticks"] > 0
+    assert "certified mu of the board's loop" in report
     return doc
 
 

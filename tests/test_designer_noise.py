@@ -18,6 +18,7 @@ CFG, _ = load_config(None)
 MODEL = build_model(CFG)
 SIGMA = CFG.firmware.adc.noise_counts_rms * CFG.firmware.adc.metres_per_count
 F_RANGE = CFG.actuator.max_force_N
+RHO = CFG.performance.rho
 
 
 def _lqr_pair() -> tuple[np.ndarray, np.ndarray]:
@@ -99,12 +100,13 @@ def test_an_unstable_loop_has_no_noise_response() -> None:
 def test_estimator_sweep_is_the_loop_at_each_bandwidth() -> None:
     """Each point is the sampled loop at that bandwidth (spectral radius with and without the
     delay, the noise where it is stable); bandwidths at or beyond Nyquist are left out."""
+    from designer.board_certificate import board_bound
     from designer.estimator_choice import estimator_sweep
     from designer.sampled import augmented_loop, spectral_radius
 
     K, g = _lqr_pair()
     delay = 0.9e-3
-    pts = estimator_sweep(MODEL, K, g, rate_hz=500.0, delay_s=delay, sensor_rms_m=SIGMA,
+    pts = estimator_sweep(MODEL, K, g, rate_hz=500.0, delay_s=delay, rho=RHO, sensor_rms_m=SIGMA,
                           force_range_N=F_RANGE, bandwidths_hz=(10.0, 40.0, 249.0, 250.0))
     assert [p.bandwidth_hz for p in pts] == [10.0, 40.0, 249.0]
     for p in pts:
@@ -116,9 +118,11 @@ def test_estimator_sweep_is_the_loop_at_each_bandwidth() -> None:
             r = sensor_noise_response(MODEL, K, g, gains, sensor_rms_m=SIGMA,
                                       force_range_N=F_RANGE, delay_s=delay)
             assert r is not None and p.max_force_rms_N == r.max_force_rms_N
+            b = board_bound(MODEL, K, g, gains, rho=RHO, delay_s=delay)
+            assert b is not None and p.mu_board == b.mu_board
         else:
-            assert p.max_force_rms_N == np.inf
+            assert p.max_force_rms_N == np.inf and p.mu_board == np.inf
     # no delay model (NaN): the undelayed loop only
-    (nd,) = estimator_sweep(MODEL, K, g, rate_hz=500.0, delay_s=float("nan"),
+    (nd,) = estimator_sweep(MODEL, K, g, rate_hz=500.0, delay_s=float("nan"), rho=RHO,
                             sensor_rms_m=SIGMA, force_range_N=F_RANGE, bandwidths_hz=(40.0,))
     assert np.isnan(nd.spectral_radius_delayed) and np.isfinite(nd.max_force_rms_N)
