@@ -296,10 +296,28 @@ def run_design(
         for j, p in enumerate(periods)
     ]
     require_passed(run.verification)
+    if progress is not None:
+        for j, v in enumerate(run.verification):
+            progress(_board_line(j, v, cfg.firmware.estimator_bandwidth_hz))
     run.details = {**run.details, "firmware_gains": fw_note}
     run.wall_s = time.perf_counter() - t0
     run.doc = _document(run)
     return run
+
+
+def _board_line(j: int, v: PeriodVerification, bandwidth_hz: float) -> str:
+    """What the loop the board runs guarantees, for the progress output."""
+    s = v.sampled
+    delay = (f", {1e3 * s.loop_delay_s:.2f} ms delay" if np.isfinite(s.loop_delay_s) else "")
+    parts = []
+    if s.board is not None:
+        parts.append(f"certified mu {s.board.mu_board:.4g} "
+                     f"({s.board.mu_board / v.certificate.mu:.3g}x the design's)")
+    if s.noise is not None:
+        parts.append(f"sensor-noise force {100 * s.noise.max_force_rms_fraction:.2g} % of the "
+                     "range RMS")
+    return (f"period {j}, the board's loop ({bandwidth_hz:g} Hz estimator{delay}): "
+            + "; ".join(parts) + " (report.md: the estimator bandwidth's trade-off)")
 
 
 # F_CPU of the Arduino Mega 2560; only the PWM tables depend on it, not the gains
