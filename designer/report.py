@@ -44,7 +44,7 @@ def _board_rows(board: Mapping[str, Any] | None, mu: float) -> list[list[Any]]:
         return []
     where = (f"{1e3 * board['delay_s']:.2f} ms delay" if board["delay_s"] > 0
              else "no delay model")
-    return [[f"certified mu of the board's loop (sampled, estimated, firmware gains, {where}; "
+    return [[f"certified mu of the board's loop (sampled, estimated, the gains it runs, {where}; "
              "linear): every instant / the ticks / against the design's mu",
              f"{_fmt(board['mu_board'])} / {_fmt(board['mu_ticks'])} / "
              f"{board['mu_board'] / mu:.3g}x"]]
