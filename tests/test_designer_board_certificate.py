@@ -129,3 +129,51 @@ def test_an_unstable_loop_has_no_bound_and_the_delay_costs() -> None:
     # linear in rho
     half = board_bound(MODEL, K, g, GAINS, rho=RHO / 2)
     assert half is not None and half.mu_board == pytest.approx(now.mu_board, rel=1e-3)
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.9e-3])
+def test_the_bound_inside_a_tick_is_the_split_hold_assembled_independently(
+        delay_s: float) -> None:
+    """mu_board is the largest, over the instants t_k + j Ts / 8 (and both sides of the
+    delay), of sqrt(lmax(Cp_s X Cp_s')) + rho sqrt(s lmax(C G(s) C')), with Cp_s the
+    split hold built here from matrix exponentials: before the delay the previous force
+    acts, after it the new one."""
+    from designer.board_certificate import reachable_ellipsoid
+
+    K, g = _lqr_pair()
+    b = board_bound(MODEL, K, g, GAINS, rho=RHO, delay_s=delay_s)
+    assert b is not None
+    lm = loop_matrices(MODEL, K, g, GAINS, delay_s)
+    n_x, n_u, n_z = MODEL.n_x, MODEL.n_u, lm.Phi.shape[0]
+    A, B, C, D = MODEL.A, MODEL.Bu, MODEL.C, MODEL.D
+    Bd = MODEL.Bd(g)
+    Ts = GAINS.Ts
+
+    def hold(t: float) -> tuple[np.ndarray, np.ndarray]:
+        M = np.zeros((n_x + n_u, n_x + n_u))
+        M[:n_x, :n_x], M[:n_x, n_x:] = A * t, B * t
+        E = sla.expm(M)
+        return E[:n_x, :n_x], E[:n_x, n_x:]
+
+    Sx = np.eye(n_x, n_z)
+    u_now = -lm.K @ lm.E
+    u_prev = np.zeros((n_u, n_z))
+    if delay_s > 0:
+        u_prev[:, n_z - n_u:] = np.eye(n_u)
+    W = np.zeros((n_z, n_z))
+    W[:n_x, :n_x] = RHO**2 * Ts * disturbance_gramian(A, Bd, Ts)
+    X = reachable_ellipsoid(lm.Phi, W, b.lam)
+    instants = [j * Ts / 8 for j in range(8)] + ([delay_s] if delay_s else [])
+    worst = 0.0
+    for s in instants:
+        if s < delay_s:
+            As, Bs = hold(s)
+            Cp = C @ (As @ Sx + Bs @ u_prev) + D @ u_prev
+        else:
+            A1, B1 = hold(delay_s)
+            A2, B2 = hold(s - delay_s)
+            Cp = C @ (A2 @ (A1 @ Sx + B1 @ u_prev) + B2 @ u_now) + D @ u_now
+        inner = RHO * np.sqrt(s * np.linalg.eigvalsh(C @ disturbance_gramian(A, Bd, s) @ C.T)[-1]
+                              ) if s > 0 else 0.0
+        worst = max(worst, np.sqrt(np.linalg.eigvalsh(Cp @ X @ Cp.T)[-1]) + inner)
+    assert worst == pytest.approx(b.mu_board * RHO, rel=1e-5)
