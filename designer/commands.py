@@ -134,9 +134,11 @@ def _cmd_design(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s, sort_keys=True))
     else:
-        fg = s["firmware_gains"]
+        fg, ba = s["firmware_gains"], s["best_alpha"]
         fw = ("" if fg is None else
               f", the firmware's {fg['gain_bits']}-bit gains certified at mu = {fg['mu']:.4g}")
+        if ba is not None:
+            fw += f" ({ba['mu']:.4g} at alpha = {ba['alpha']:.3g})"
         print(f"method {s['method']}: ESAs {s['active_esas']}, alpha = {s['alpha']:.4g}, "
               f"mu = {s['mu']:.4g} (mu^2 = {s['mu2']:.4g}){fw}, verified; hash "
               f"{s['hash'][:16]}; {out_dir}")

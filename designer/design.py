@@ -472,6 +472,8 @@ def summary(run: DesignRun, out_dir: Path | None) -> dict[str, Any]:
         "mu_sampled": smp["mu_sampled"],
         # the certificate of the gains the firmware runs (quantised), None for float gains
         "firmware_gains": run.doc["verification"].get("firmware_gains"),
+        # the best certificate of the gains that run over alpha (verify.best_alpha_certificate)
+        "best_alpha": run.doc["verification"].get("best_alpha"),
         "solver_wall_s": sum(r.get("wall_s") or 0.0 for r in run.doc["solver"]),
         "wall_s": run.wall_s,
         **_rotation_summary(run.doc["method_details"]),

@@ -95,16 +95,22 @@ def _sweep_lines(sweep: Sequence[Mapping[str, Any]] | None, configured_hz: float
 
 
 def _firmware_certificate_rows(ver: Mapping[str, Any]) -> list[list[Any]]:
-    """The quantised gains' own certificate, a row per period (none for float gains)."""
+    """The quantised gains' own certificate, and the best over alpha of the gains that run,
+    a row each per period."""
     per = ver.get("periods") or [ver]
     rows = []
     for j, v in enumerate(per):
         fg = v.get("firmware_gains")
         if fg is not None:
             rows.append([f"period {j}: certificate of the firmware's {fg['gain_bits']}-bit "
-                         "gains: mu, ||u|| bound [N]",
+                         "gains at the design's alpha: mu, ||u|| bound [N]",
                          f"{_fmt(fg['mu'])}, {_fmt(fg['u_bound'])}"
                          + ("" if fg["certified"] else " (NOT certified)")])
+        ba = v.get("best_alpha")
+        if ba is not None:
+            rows.append([f"period {j}: the best certificate of the {ba['gains']} gains over "
+                         "alpha (their Lyapunov matrix): mu, alpha, ||u|| bound [N]",
+                         f"{_fmt(ba['mu'])}, {_fmt(ba['alpha'])}, {_fmt(ba['u_bound'])}"])
     return rows
 
 

@@ -22,11 +22,13 @@ they are well conditioned; mu0, mu1 and the signs of the eigenvalues do not depe
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import minimize_scalar
 
 from designer.board_certificate import BoardBound, board_bound
 from designer.certificate import lyapunov_for_gain
@@ -45,6 +47,7 @@ __all__ = [
     "ContinuousCheck",
     "PeriodVerification",
     "SampledCheck",
+    "best_alpha_certificate",
     "certify_firmware_gain",
     "certify_point",
     "check_continuous",
@@ -224,6 +227,57 @@ def certify_firmware_gain(
     if second.holds and (not first.holds or second.mu < first.mu):
         return second
     return first
+
+
+def best_alpha_certificate(
+    model: Model,
+    gamma: object,
+    K: object,
+    alpha: float,
+    *,
+    rho: float,
+    u_max: float,
+) -> tuple[float, Certificate] | None:
+    """The smallest mu that certifies the gain K at any decay rate, with that rate.
+
+    A design fixes alpha (the paper's search, or Scenario C's 0.1) and finds (P, K) there;
+    the same K usually has a better certificate at another alpha (measured: the paper's
+    method-A gain, designed at alpha = 0.169 with mu = 0.256, certifies mu = 0.148 at
+    alpha = 0.51).  For each alpha the gain's own Lyapunov matrix
+    (:func:`designer.certificate.lyapunov_for_gain`) is the best P, so this is a search in
+    one variable: a log grid over alpha/100..100 alpha, refined around its best point.
+    Every candidate is checked by :func:`certify_point` (the input bound included); None
+    when no alpha certifies K.
+    """
+    g = selection_vector(gamma, model.n_u)
+    Kf = full_gain(K, g, model.n_u, model.n_x)
+    w = disturbed_channels(model, g)
+    kw = dict(rho=rho, u_max=u_max)
+
+    def at(log_a: float) -> Certificate | None:
+        a = math.exp(log_a)
+        X = lyapunov_for_gain(model, g, w, a, Kf)
+        if X is None:
+            return None
+        c = certify_point(model, g, X, Kf, a, **kw)
+        return c if c.holds else None
+
+    grid = np.linspace(math.log(alpha / 100), math.log(alpha * 100), 41)
+    certs = [at(t) for t in grid]
+    mus = [c.mu if c is not None else math.inf for c in certs]
+    i = int(np.argmin(mus))
+    if not math.isfinite(mus[i]):
+        return None
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    # an uncertified alpha counts as far worse than the grid's best (a finite value: the
+    # bounded search does arithmetic on it)
+    worse = 1e6 * mus[i]
+    res = minimize_scalar(lambda t: (c.mu if (c := at(t)) is not None else worse),
+                          bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
+    best = at(float(res.x))
+    if best is None or best.mu > mus[i]:
+        return math.exp(grid[i]), certs[i]  # type: ignore[return-value]
+    return math.exp(float(res.x)), best
 
 
 @dataclass(frozen=True)
@@ -479,6 +533,9 @@ class PeriodVerification:
     # the firmware's quantised gain's own certificate (None: the firmware runs K itself)
     firmware_certificate: Certificate | None = None
     gain_bits: int | None = None
+    # the best certificate of the gains that run (the firmware's, else the design's) over
+    # the decay rate, and that rate (best_alpha_certificate); None when none holds
+    best_alpha: tuple[float, Certificate] | None = None
     # design.target_mu2 when the selection was made to meet it (methods B and C): the
     # firmware's gains must meet it too
     target_mu2: float | None = None
@@ -493,13 +550,14 @@ class PeriodVerification:
             out.append(f"the firmware's {self.gain_bits}-bit gains lose the certificate ("
                        + "; ".join(fc.reasons) + f"): {fix}")
         elif (fc is not None and self.target_mu2 is not None
-              and not fc.mu**2 <= self.target_mu2 * (1 + BOUND_TOL)):
+              and not self.firmware_mu**2 <= self.target_mu2 * (1 + BOUND_TOL)):
             fix = ("set [firmware] gain_bits = 16" if self.gain_bits == 8
                    else "set [firmware] number_format = \"float\"")
             out.append(f"the firmware's {self.gain_bits}-bit gains certify mu^2 = "
-                       f"{fc.mu**2:.6g}, above design.target_mu2 = {self.target_mu2} that the "
-                       f"selection was made for (the designed gain: {self.certificate.mu**2:.6g})"
-                       f": {fix}, or raise design.target_mu2")
+                       f"{self.firmware_mu**2:.6g} at best, above design.target_mu2 = "
+                       f"{self.target_mu2} that the selection was made for (the designed "
+                       f"gain: {self.certificate.mu**2:.6g}): {fix}, or raise "
+                       "design.target_mu2")
         c, s = self.continuous, self.sampled
         if not c.hurwitz:
             out.append(f"the closed loop is not Hurwitz (largest real part {c.max_real_eig:.3g})")
@@ -530,6 +588,16 @@ class PeriodVerification:
         return out
 
     @property
+    def firmware_mu(self) -> float:
+        """The smallest certified mu of the firmware's gains: at the design's alpha or at
+        the best one."""
+        fc = self.firmware_certificate
+        mu = math.inf if fc is None or not fc.holds else fc.mu
+        if self.best_alpha is not None and self.firmware_certificate is not None:
+            mu = min(mu, self.best_alpha[1].mu)
+        return mu
+
+    @property
     def passed(self) -> bool:
         return not self.reasons
 
@@ -543,6 +611,12 @@ class PeriodVerification:
             "firmware_gains": None if fc is None else {
                 "gain_bits": self.gain_bits, "mu": fc.mu, "mu0": fc.mu0, "mu1": fc.mu1,
                 "u_bound": fc.u_bound, "certified": fc.holds,
+            },
+            "best_alpha": None if self.best_alpha is None else {
+                "alpha": self.best_alpha[0], "mu": self.best_alpha[1].mu,
+                "mu0": self.best_alpha[1].mu0, "mu1": self.best_alpha[1].mu1,
+                "u_bound": self.best_alpha[1].u_bound,
+                "gains": "firmware" if fc is not None else "design",
             },
             "passed": self.passed,
             "reasons": self.reasons,
@@ -586,10 +660,12 @@ def verify_period(
     )
     fw_cert = None if K_firmware is None else certify_firmware_gain(
         model, gamma, P, K_firmware, alpha, rho=perf.rho, u_max=perf.u_max_N)
+    best = best_alpha_certificate(model, gamma, K if K_firmware is None else K_firmware, alpha,
+                                  rho=perf.rho, u_max=perf.u_max_N)
     return PeriodVerification(
         certificate=cert, continuous=cont, sampled=samp, sampled_traces=straces,
         firmware_certificate=fw_cert, gain_bits=None if K_firmware is None else gain_bits,
-        target_mu2=target_mu2,
+        target_mu2=target_mu2, best_alpha=best,
     )
 
 

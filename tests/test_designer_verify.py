@@ -319,7 +319,10 @@ def test_a_firmware_gain_above_the_target_fails_verification() -> None:
     rng = np.random.default_rng(1)
     Kq = K_PAIR * (1 + 2e-2 * rng.choice([-1.0, 1.0], size=K_PAIR.shape))
     free = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA, K_firmware=Kq, gain_bits=8)
-    mu2 = free.firmware_certificate.mu ** 2
+    # held to its best certificate: at the design's alpha or at the one that suits it
+    assert free.best_alpha is not None
+    assert free.firmware_mu == min(free.firmware_certificate.mu, free.best_alpha[1].mu)
+    mu2 = free.firmware_mu ** 2
     assert free.passed, free.reasons
     ok = verify_period(MODEL, CFG, g, P, K_PAIR, ALPHA, K_firmware=Kq, gain_bits=8,
                        target_mu2=1.01 * mu2)
@@ -399,3 +402,40 @@ def test_the_delayed_loop_matrix_is_the_split_hold_simulated_step_by_step():
     r0 = np.max(np.abs(np.linalg.eigvals(augmented_loop(m, syn.K, g, gains))))
     r_eps = np.max(np.abs(np.linalg.eigvals(augmented_loop(m, syn.K, g, gains, delay_s=1e-12))))
     assert r_eps == pytest.approx(r0, abs=1e-8)
+
+
+def test_the_best_alpha_certificate_is_valid_and_no_worse_than_the_designs() -> None:
+    """best_alpha_certificate: the same gain certified at the decay rate that suits it.  It
+    holds (rechecked from (P, K) at that alpha), is no worse than the certificate at the
+    design's alpha, and is not below the exact worst case: sup over ||d(t)|| <= rho of
+    v'p(T) is rho int_0^T ||Bd' e^{Acl' s} Cc' v|| ds (the matched input), for every output
+    direction v."""
+    from designer.verify import best_alpha_certificate
+
+    g = _gamma(PAIR)
+    kw = dict(rho=CFG.performance.rho, u_max=CFG.performance.u_max_N)
+    a, best = best_alpha_certificate(MODEL, g, K_PAIR, ALPHA, **kw)
+    again = certify_point(MODEL, g, lyapunov_for_gain(MODEL, g, g, a, K_PAIR), K_PAIR, a, **kw)
+    assert best.holds and again.holds and again.mu == pytest.approx(best.mu, rel=1e-12)
+    at_design = certify_point(MODEL, g, lyapunov_for_gain(MODEL, g, g, ALPHA, K_PAIR), K_PAIR,
+                              ALPHA, **kw)
+    assert at_design.holds and best.mu <= at_design.mu
+    Acl = MODEL.A - MODEL.Bu @ K_PAIR
+    Cc = MODEL.C - MODEL.D @ K_PAIR
+    Bd = MODEL.Bd(g)
+    dt = 5e-3
+    step = sla.expm(Acl.T * dt)
+    rng = np.random.default_rng(4)
+    worst = 0.0
+    for v in [*np.eye(Cc.shape[0]), *rng.standard_normal((2, Cc.shape[0]))]:
+        y = Cc.T @ (v / np.linalg.norm(v))
+        total = 0.0
+        for _ in range(80_000):  # 400 s: the slowest mode has decayed
+            total += dt * float(np.linalg.norm(Bd.T @ y))
+            y = step @ y
+        worst = max(worst, CFG.performance.rho * total)
+    print(f"exact worst case {worst:.5g}, certified {best.mu * CFG.performance.rho:.5g} "
+          f"(alpha {a:.3g}; {at_design.mu * CFG.performance.rho:.5g} at alpha {ALPHA})")
+    assert worst <= best.mu * CFG.performance.rho, (worst, best.mu * CFG.performance.rho)
+    # a destabilising gain has no certificate at any alpha
+    assert best_alpha_certificate(MODEL, g, -K_PAIR, ALPHA, **kw) is None
