@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from designer.certificate import certify
 from designer.config import Config, load_config
 from designer.model import Model, build_model
+from designer.verify import best_alpha_certificate
 
 PAPER = {  # Table I: alpha, mu, sum Gamma, Delta t (s), Gamma (1-based ESAs)
     "A": (0.169, 0.44, 8, 58.3, [1, 2, 3, 4, 5, 6, 7, 8]),
@@ -269,6 +270,11 @@ def main(argv: list[str] | None = None) -> int:
             s = res.synthesis
             print(_row("ours", s.alpha, s.mu, int(s.inputs.sum()), dt, _esas(s.inputs))
                   + f"  certified {s.certified}, mu^2 {s.mu ** 2:.4f}")
+            best = best_alpha_certificate(model, s.inputs, s.K, s.alpha, rho=rho, u_max=u_max)
+            if best is not None:
+                print(f"  {'':<22} the same gain certified at its best alpha {best[0]:.4f}: "
+                      f"mu {best[1].mu:.4f} ({best[1].mu / pa[1]:.3f}x the paper's, "
+                      f"{best[1].mu / s.mu:.3f}x ours at the design's alpha)")
             if name == "C":
                 d = res.details
                 print(f"  {'':<22} branch and bound: {d['nodes']} nodes, {d['sdps']} SDPs, "
