@@ -75,11 +75,13 @@ static inline int32_t hal_flash_dot_i16(const int16_t *k, const int16_t *x, uint
  * modulo 2^32, x' = x + 2^15, W = 128 (2^e sum_{j >= NMASS} x'_j + sum_{j < NMASS} x'_j),
  * e = EXO_K_VEL_SHIFT, and result[h] = -clamp(floor(a_h / 2^q), +-EXO_FORCE_LIMIT), where
  * floor(a / 2^q) is taken as the low three bytes of floor(a / 2^q) for q < 4, the top three
- * of a 2^(8 - q) (modulo 2^32) for 4 <= q < 8, of a / 2^(q - 8) for q >= 8: exact when -2^31 <= a 2^max(0, 8 - q) < 2^31 (the quantiser's
- * bound keeps every row inside for states inside the clamps).  The caller's start -2^15 (sum_pos m + 2^e sum_vel m) (+ the rounding of the shift)
- * cancels the offsets: k' x' = m x + 2^15 m + 128 x'.  The portable reference in the SIL
- * back end (hal_gain_rows) computes the same bits.  Why this shape, 13 cycles a term + 5 per
- * state per group (+ 3-4 per state once), against 23 + 5 (+ 3) for 16-bit gains:
+ * of a 2^(8 - q) (modulo 2^32) for 4 <= q < 8, of a / 2^(q - 8) for q >= 8: exact when
+ * -2^31 <= a 2^max(0, 8 - q) < 2^31 (the quantiser's bound keeps every row inside for states
+ * inside the clamps).  The caller's start -2^15 (sum_pos m + 2^e sum_vel m) (+ the rounding
+ * of the shift) cancels the offsets: k' x' = m x + 2^15 m + 128 x'.  The portable reference
+ * in the SIL back end (hal_gain_rows) computes the same bits.  Why this shape, 13 cycles a
+ * term + 5 per state per group (+ 3-4 per state once), against 23 + 5 (+ 3) for 16-bit
+ * gains:
  * - an 8-bit gain times a 16-bit x' is two MULs, both unsigned (the offsets): k' x'l added at
  *   bit 0 (4 adds), k' x'h at bit 8 (3 adds);
  * - the velocity half is weighted by 2^e (Horner): it is summed first, from the first term's
