@@ -91,7 +91,39 @@ def _sweep_lines(sweep: Sequence[Mapping[str, Any]] | None, configured_hz: float
                 "certified mu of the board's loop", "largest force noise RMS (of the range)"],
                rows),
         "",
+        *_bandwidth_hint(sweep, configured_hz),
     ]
+
+
+# a bandwidth is suggested only if its force noise stays within this factor of the configured
+# one's: the noise figure is the quantisation's unless the lab entered its sensors' own
+NOISE_HEADROOM = 1.5
+
+
+def _bandwidth_hint(sweep: Sequence[Mapping[str, Any]], configured_hz: float) -> list[str]:
+    """The swept bandwidth with the best certified board performance at comparable noise."""
+    def finite(v: Any) -> bool:
+        return v is not None and math.isfinite(v)
+
+    (here,) = [p for p in sweep if p["bandwidth_hz"] == configured_hz] or [None]
+    if here is None or not finite(here.get("mu_board")) or not finite(
+            here["max_force_rms_fraction"]):
+        return []
+    ok = [p for p in sweep if finite(p.get("mu_board")) and finite(p["max_force_rms_fraction"])
+          and p["max_force_rms_fraction"] <= NOISE_HEADROOM * here["max_force_rms_fraction"]]
+    best = min(ok, key=lambda p: p["mu_board"])
+    if best["bandwidth_hz"] == configured_hz:
+        return [f"At the configured {configured_hz:g} Hz the board's certified mu is the best "
+                f"of the bandwidths whose force noise is within {NOISE_HEADROOM:g}x its own.",
+                ""]
+    return [f"**Hint:** at {best['bandwidth_hz']:g} Hz the board's certified mu is "
+            f"{_fmt(best['mu_board'])} instead of {_fmt(here['mu_board'])} "
+            f"({best['mu_board'] / here['mu_board']:.2f}x), for a force noise of "
+            f"{100 * best['max_force_rms_fraction']:.3g} % of the range RMS instead of "
+            f"{100 * here['max_force_rms_fraction']:.3g} % (the best within "
+            f"{NOISE_HEADROOM:g}x the configured noise): if the sensors are as quiet as "
+            "`[firmware.adc] noise_counts_rms` says, raise `firmware.estimator_bandwidth_hz`.",
+            ""]
 
 
 def _firmware_certificate_rows(ver: Mapping[str, Any]) -> list[list[Any]]:

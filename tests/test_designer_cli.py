@@ -8,6 +8,7 @@ consumers (firmware codegen and the SIL harness), its hash recomputed, the .mat 
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -103,7 +104,25 @@ def _check_artefact(out: Path, n_u: int, n_x: int, *, bounds_ordered: bool = Tru
     # the board's loop has its own certified bound, the same one the sweep gives there
     assert here["mu_board"] == smp["board"]["mu_board"] >= smp["board"]["mu_ticks"] > 0
     assert "certified mu of the board's loop" in report
+    assert "**Hint:** at " in report or "is the best of the bandwidths" in report
     return doc
+
+
+def test_the_bandwidth_hint_weighs_performance_against_noise() -> None:
+    """The report suggests the swept bandwidth with the smallest certified board mu among
+    those whose force noise stays within NOISE_HEADROOM of the configured one's."""
+    from designer.report import NOISE_HEADROOM, _bandwidth_hint
+
+    def pt(bw: float, mu: float, noise: float) -> dict:
+        return {"bandwidth_hz": bw, "mu_board": mu, "max_force_rms_fraction": noise}
+
+    sweep = [pt(30, math.inf, math.inf), pt(40, 0.5, 0.02), pt(60, 0.3, 0.029),
+             pt(80, 0.2, 0.02 * NOISE_HEADROOM * 1.01)]
+    (hint, _) = _bandwidth_hint(sweep, 40)
+    assert hint.startswith("**Hint:** at 60 Hz") and "0.60x" in hint
+    (same, _) = _bandwidth_hint([pt(40, 0.2, 0.02), pt(60, 0.3, 0.021)], 40)
+    assert "is the best of the bandwidths" in same
+    assert _bandwidth_hint([pt(40, math.inf, math.inf)], 40) == []
 
 
 def test_design_method_a_on_the_default(tmp_path: Path) -> None:
