@@ -26,7 +26,7 @@ The arithmetic, with z_k = [x_k; x̂_{k-1}; v̂_{k-1}(; u_{k-1})] (designer/samp
    ||p|| <= sqrt(lmax(Cp_s X_lam Cp_s')) + rho sqrt(s lmax(C G(s) C')).
 
 mu_board = max over the grid of s of that bound / rho, minimised over lam.  It bounds the
-continuous-time output of the board's linear loop at the grid's instants (9 a tick, and
+continuous-time output of the board's linear loop at the grid's instants (8 a tick, and
 both sides of tau): every step of the argument is an inclusion, so it is a certificate, and
 it is usually conservative by the triangle inequality of 3 and the lam of 2.  The Stein
 equation is solved with a small extra term (1e-9 relative) on its right-hand side, so that
@@ -115,11 +115,14 @@ def _output_maps(model: Model, Kf: Array, gains: AlphaBeta, delay_s: float, E: A
     Sx = np.zeros((n_x, n_z))
     Sx[:, :n_x] = np.eye(n_x)
     Ts = gains.Ts
-    instants = sorted({j * Ts / GRID_PER_TICK for j in range(GRID_PER_TICK)}
-                      | ({delay_s} if 0 < delay_s < Ts else set()))
+    # (s, whether the previous force still acts): the grid, and both sides of the switch
+    # of force at the delay, where p jumps by D (u_k - u_{k-1})
+    instants = sorted({(j * Ts / GRID_PER_TICK, j * Ts / GRID_PER_TICK < delay_s)
+                       for j in range(GRID_PER_TICK)}
+                      | ({(delay_s, True), (delay_s, False)} if 0 < delay_s < Ts else set()))
     maps = []
-    for s in instants:
-        if s < delay_s:  # the previous force still acts
+    for s, before in instants:
+        if before:
             As, Bs = discretise(A, B, s) if s > 0 else (np.eye(n_x), np.zeros_like(B))
             maps.append((s, C @ (As @ Sx + Bs @ U_prev) + D @ U_prev))
             continue

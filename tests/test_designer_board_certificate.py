@@ -134,8 +134,8 @@ def test_an_unstable_loop_has_no_bound_and_the_delay_costs() -> None:
 @pytest.mark.parametrize("delay_s", [0.0, 0.9e-3])
 def test_the_bound_inside_a_tick_is_the_split_hold_assembled_independently(
         delay_s: float) -> None:
-    """mu_board is the largest, over the instants t_k + j Ts / 8 (and both sides of the
-    delay), of sqrt(lmax(Cp_s X Cp_s')) + rho sqrt(s lmax(C G(s) C')), with Cp_s the
+    """mu_board is the largest, over the instants t_k + j Ts / 8 and both sides of the
+    delay, of sqrt(lmax(Cp_s X Cp_s')) + rho sqrt(s lmax(C G(s) C')), with Cp_s the
     split hold built here from matrix exponentials: before the delay the previous force
     acts, after it the new one."""
     from designer.board_certificate import reachable_ellipsoid
@@ -163,10 +163,12 @@ def test_the_bound_inside_a_tick_is_the_split_hold_assembled_independently(
     W = np.zeros((n_z, n_z))
     W[:n_x, :n_x] = RHO**2 * Ts * disturbance_gramian(A, Bd, Ts)
     X = reachable_ellipsoid(lm.Phi, W, b.lam)
-    instants = [j * Ts / 8 for j in range(8)] + ([delay_s] if delay_s else [])
+    instants = [(j * Ts / 8, j * Ts / 8 < delay_s) for j in range(8)]
+    if delay_s:  # the force switches at the delay: p on both sides of it
+        instants += [(delay_s, True), (delay_s, False)]
     worst = 0.0
-    for s in instants:
-        if s < delay_s:
+    for s, before in instants:
+        if before:
             As, Bs = hold(s)
             Cp = C @ (As @ Sx + Bs @ u_prev) + D @ u_prev
         else:
