@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from test_designer_verify import K_PAIR, PAIR, _gamma  # the same LQR pair
 
 from designer.board_certificate import board_bound, disturbance_gramian, peak_bound
 from designer.config import load_config
@@ -22,15 +23,8 @@ GAINS = alpha_beta_gains(40.0, 500)
 
 
 def _lqr_pair() -> tuple[np.ndarray, np.ndarray]:
-    esas = [3, 7]
-    B = MODEL.Bu[:, esas]
-    Q = np.diag(np.r_[np.ones(MODEL.n_mass), 0.01 * np.ones(MODEL.n_mass)])
-    X = sla.solve_continuous_are(MODEL.A, B, Q, np.eye(2))
-    K = np.zeros((MODEL.n_u, MODEL.n_x))
-    K[esas] = B.T @ X
-    g = np.zeros(MODEL.n_u, dtype=int)
-    g[esas] = 1
-    return K, g
+    """The LQR gain on the paper's {4, 8} and its selection (test_designer_verify's)."""
+    return K_PAIR, _gamma(PAIR)
 
 
 def test_a_ticks_disturbance_lies_in_its_ellipsoid() -> None:

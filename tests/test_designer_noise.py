@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.linalg as sla
+from test_designer_verify import K_PAIR, PAIR, _gamma  # the same LQR pair
 
 from designer.config import load_config
 from designer.estimator import alpha_beta_gains, estimator_step
@@ -22,15 +22,8 @@ RHO = CFG.performance.rho
 
 
 def _lqr_pair() -> tuple[np.ndarray, np.ndarray]:
-    esas = [3, 7]
-    B = MODEL.Bu[:, esas]
-    Q = np.diag(np.r_[np.ones(MODEL.n_mass), 0.01 * np.ones(MODEL.n_mass)])
-    X = sla.solve_continuous_are(MODEL.A, B, Q, np.eye(2))
-    K = np.zeros((MODEL.n_u, MODEL.n_x))
-    K[esas] = B.T @ X
-    g = np.zeros(MODEL.n_u, dtype=int)
-    g[esas] = 1
-    return K, g
+    """The LQR gain on the paper's {4, 8} and its selection (test_designer_verify's)."""
+    return K_PAIR, _gamma(PAIR)
 
 
 def _monte_carlo(K: np.ndarray, gains, delay_s: float, ticks: int) -> tuple[np.ndarray, float]:
