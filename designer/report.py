@@ -38,6 +38,11 @@ FIGURES = {
 }
 
 
+def _finite(v: Any) -> float:
+    """A recorded number, NaN where the record holds none (JSON's null: inf or undefined)."""
+    return float(v) if v is not None and math.isfinite(v) else math.nan
+
+
 def _board_rows(board: Mapping[str, Any] | None, mu: float) -> list[list[Any]]:
     """The certified bound of the board's loop (designer/board_certificate.py)."""
     if board is None:
@@ -74,8 +79,8 @@ def _sweep_lines(sweep: Sequence[Mapping[str, Any]] | None, configured_hz: float
         return []
 
     def noise(p: Mapping[str, Any]) -> str:
-        f = p["max_force_rms_fraction"]
-        return "unstable" if f is None or not math.isfinite(f) else f"{100 * f:.3g} %"
+        f = _finite(p["max_force_rms_fraction"])
+        return "unstable" if math.isnan(f) else f"{100 * f:.3g} %"
 
     rows = [[f"{p['bandwidth_hz']:g}" + (" (configured)" if p["bandwidth_hz"] == configured_hz
                                           else ""),
@@ -102,14 +107,14 @@ NOISE_HEADROOM = 1.5
 
 def _bandwidth_hint(sweep: Sequence[Mapping[str, Any]], configured_hz: float) -> list[str]:
     """The swept bandwidth with the best certified board performance at comparable noise."""
-    def finite(v: Any) -> bool:
-        return v is not None and math.isfinite(v)
+    def stable(p: Mapping[str, Any]) -> bool:
+        return not (math.isnan(_finite(p.get("mu_board")))
+                    or math.isnan(_finite(p["max_force_rms_fraction"])))
 
     (here,) = [p for p in sweep if p["bandwidth_hz"] == configured_hz] or [None]
-    if here is None or not finite(here.get("mu_board")) or not finite(
-            here["max_force_rms_fraction"]):
+    if here is None or not stable(here):
         return []
-    ok = [p for p in sweep if finite(p.get("mu_board")) and finite(p["max_force_rms_fraction"])
+    ok = [p for p in sweep if stable(p)
           and p["max_force_rms_fraction"] <= NOISE_HEADROOM * here["max_force_rms_fraction"]]
     best = min(ok, key=lambda p: p["mu_board"])
     if best["bandwidth_hz"] == configured_hz:
@@ -238,23 +243,19 @@ def plot_estimator_sweep(path: Path, sweep: Sequence[Mapping[str, Any]],
     fig = Figure(figsize=(7, 6))
     top, bottom = fig.subplots(2, 1, sharex=True)
 
-    def finite(v: Any) -> float:
-        return v if v is not None and math.isfinite(v) else math.nan
-
-    top.plot(bw, [finite(p.get("mu_board")) for p in sweep], "o-",
+    top.plot(bw, [_finite(p.get("mu_board")) for p in sweep], "o-",
              label="certified mu of the board's loop")
     top.axhline(mu, color="k", lw=0.8, ls=":", label=f"the design's mu = {mu:.4g}")
     top.set_ylabel("mu (||p|| / rho)")
     top.set_title("the estimator bandwidth: the board's performance against force noise")
     top.legend(fontsize=8)
     top.grid(alpha=0.3)
-    noise = [100 * p["max_force_rms_fraction"] if p["max_force_rms_fraction"] is not None
-             and math.isfinite(p["max_force_rms_fraction"]) else math.nan for p in sweep]
+    noise = [100 * _finite(p["max_force_rms_fraction"]) for p in sweep]
     bottom.plot(bw, noise, "o-", color="C2")
     bottom.set_ylabel("largest force noise, RMS [% of range]")
     bottom.set_xlabel("firmware.estimator_bandwidth_hz [Hz] (unstable points omitted)")
-    finite = [n for n in noise if math.isfinite(n) and n > 0]
-    if finite and max(finite) > 20 * min(finite):  # near the stability edge noise soars
+    shown = [n for n in noise if math.isfinite(n) and n > 0]
+    if shown and max(shown) > 20 * min(shown):  # near the stability edge noise soars
         bottom.set_yscale("log")
     bottom.grid(alpha=0.3)
     for ax in (top, bottom):

@@ -30,16 +30,16 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize_scalar
 
-from designer.board_certificate import BoardBound, board_bound
+from designer.board_certificate import BoardBound
 from designer.certificate import lyapunov_for_gain
 from designer.config import Config
 from designer.estimator import AlphaBeta, alpha_beta_gains
-from designer.estimator_choice import BANDWIDTHS_HZ, BandwidthPoint, estimator_sweep
+from designer.estimator_choice import BandwidthPoint, estimator_sweep, loop_at
 from designer.exceptions import DesignDimension, VerificationFailed
 from designer.lmi import disturbed_channels
 from designer.model import Model, selection_vector
-from designer.noise import NoiseResponse, sensor_noise_response
-from designer.sampled import SampledTrace, augmented_loop, simulate_sampled, spectral_radius
+from designer.noise import NoiseResponse
+from designer.sampled import SampledTrace, simulate_sampled
 from designer.simulate import Trace, full_gain, simulate_closed_loop
 
 __all__ = [
@@ -440,22 +440,15 @@ def check_sampled(
     fw, sim, perf = cfg.firmware, cfg.simulation, cfg.performance
     if gains is None:
         gains = alpha_beta_gains(fw.estimator_bandwidth_hz, fw.control_rate_hz)
-    radius = spectral_radius(augmented_loop(model, Kuse, g, gains))
-    delay = _board_loop_delay(model, cfg, g, gain_bits)
-    radius_delayed = float("nan")
-    if delay <= gains.Ts:  # NaN (no model) compares False; beyond Ts the step overruns
-        radius_delayed = spectral_radius(augmented_loop(model, Kuse, g, gains, delay_s=delay))
     f_max = cfg.actuator.max_force_N
-    sensor_rms = fw.adc.noise_counts_rms * fw.adc.metres_per_count
-    noise = sensor_noise_response(model, Kuse, g, gains, sensor_rms_m=sensor_rms,
-                                  force_range_N=f_max,
-                                  delay_s=delay if radius_delayed < 1 else 0.0)
-    board = (board_bound(model, Kuse, g, gains, rho=perf.rho,
-                         delay_s=delay if radius_delayed < 1 else 0.0)
-             if radius < 1 and not radius_delayed >= 1 else None)
-    sweep = estimator_sweep(model, Kuse, g, rate_hz=gains.rate_hz, delay_s=delay,
-                            rho=perf.rho, sensor_rms_m=sensor_rms, force_range_N=f_max,
-                            bandwidths_hz=tuple(sorted({*BANDWIDTHS_HZ, gains.bandwidth_hz})))
+    # the loop with the board's delay (NaN: no model; beyond Ts the step overruns), its
+    # certified bound and its noise, then the same at the other estimator bandwidths
+    delay = _board_loop_delay(model, cfg, g, gain_bits)
+    kw_loop = dict(delay_s=delay, rho=perf.rho, force_range_N=f_max,
+                   sensor_rms_m=fw.adc.noise_counts_rms * fw.adc.metres_per_count)
+    here = loop_at(model, Kuse, g, gains, **kw_loop)
+    radius, radius_delayed = here.spectral_radius, here.spectral_radius_delayed
+    sweep = estimator_sweep(model, Kuse, g, rate_hz=gains.rate_hz, known=here, **kw_loop)
     amp = sim.disturbance_amplitude_N
     tol = sim.sampled_mu_tolerance
     kw = dict(t_end=sim.t_end_s, amplitude=amp, omega=sim.disturbance_omega_rad_s)
@@ -504,9 +497,9 @@ def check_sampled(
         ok=bool(ok),
         loop_delay_s=delay,
         spectral_radius_delayed=radius_delayed,
-        noise=noise,
+        noise=here.noise,
         estimator_sweep=sweep,
-        board=board,
+        board=here.board,
     )
     return check, traces
 
@@ -544,15 +537,14 @@ class PeriodVerification:
     def reasons(self) -> list[str]:
         out = list(self.certificate.reasons)
         fc = self.firmware_certificate
+        # the finer gain word the firmware could store instead
+        fix = ("set [firmware] gain_bits = 16" if self.gain_bits == 8
+               else "set [firmware] number_format = \"float\"")
         if fc is not None and not fc.holds:
-            fix = ("set [firmware] gain_bits = 16" if self.gain_bits == 8
-                   else "set [firmware] number_format = \"float\"")
             out.append(f"the firmware's {self.gain_bits}-bit gains lose the certificate ("
                        + "; ".join(fc.reasons) + f"): {fix}")
         elif (fc is not None and self.target_mu2 is not None
               and not self.firmware_mu**2 <= self.target_mu2 * (1 + BOUND_TOL)):
-            fix = ("set [firmware] gain_bits = 16" if self.gain_bits == 8
-                   else "set [firmware] number_format = \"float\"")
             out.append(f"the firmware's {self.gain_bits}-bit gains certify mu^2 = "
                        f"{self.firmware_mu**2:.6g} at best, above design.target_mu2 = "
                        f"{self.target_mu2} that the selection was made for (the designed "
