@@ -76,6 +76,7 @@ from firmware.timing import (  # noqa: E402
     ESTIMATOR_CYCLES_PER_SENSOR,
     ESTIMATOR_PRODUCTS_PER_SENSOR,
     FLOOR_CYCLES_PER_MAC,
+    KERNEL16_ROW,
     KERNEL_CYCLES,
     estimator_cycles,
     kernel_cycles,
@@ -99,14 +100,18 @@ def _report(design: Path, res: PilResult, sections: dict[str, str]) -> int:
     tm = timing_summary(rep, d.control_rate_hz)
     n_active = max(int(g.sum()) for g in d.gammas)
     macs = n_active * d.n_x
-    kernel = kernel_cycles(n_active, d.n_x, bits)
+    # the slowest period's kernel, with the 8-bit word's e and that period's q
+    kernel = max(kernel_cycles(int(g.sum()), d.n_x, bits, fmt.K_vel_shift, q)
+                 for g, q in zip(d.gammas, fmt.K_shift, strict=True))
     est_model = estimator_cycles(d.n_mass, fmt.pos_shift)
     mac_floor = FLOOR_CYCLES_PER_MAC * (1 if bits == 16 else 0.5)
     floor = int(macs * mac_floor
                 + ESTIMATOR_PRODUCTS_PER_SENSOR * d.n_mass * FLOOR_CYCLES_PER_MAC)
     period = rep["f_cpu"] / d.control_rate_hz
     s = tm["step_cycles"]
-    per_mac, per_group, per_state, per_row = KERNEL_CYCLES[bits]
+    per_mac, per_group, per_state = KERNEL_CYCLES[bits]
+    rows = (f"{KERNEL16_ROW}/row" if bits == 16
+            else f"each row's shift and clamp at e = {fmt.K_vel_shift}")
     print(f"design {design} ({d.n_x} states, {d.n_u} ESAs, {n_active} active), "
           f"{d.control_rate_hz} Hz: {period:.0f} cycles per period; {bits}-bit gains "
           f"({fmt.gain_bits_reason})")
@@ -124,7 +129,7 @@ def _report(design: Path, res: PilResult, sections: dict[str, str]) -> int:
           f"({ESTIMATOR_PRODUCTS_PER_SENSOR} x {d.n_mass} sensors): floor {floor} cycles "
           f"({mac_floor:g} a MAC, {FLOOR_CYCLES_PER_MAC} an estimator product, the multiplies "
           f"alone); the firmware's kernel loop {kernel} cycles ({per_mac}/MAC + "
-          f"{per_group}/state/group + {per_state}/state + {per_row}/row) and estimator "
+          f"{per_group}/state/group + {per_state}/state + {rows}) and estimator "
           f"{est_model} cycles "
           f"({ESTIMATOR_CYCLES_PER_SENSOR} + {shift_cycles(fmt.pos_shift)}/sensor + "
           f"{ESTIMATOR_CYCLES_ONCE}): {kernel + est_model} together; the budget allows "

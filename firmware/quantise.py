@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from designer.exceptions import ExoUserError
 from firmware.design_io import FirmwareDesign
-from firmware.timing import kernel8_cycles, step_budget_cycles, step_cycles
+from firmware.timing import step_budget_cycles, step_cycles
 
 __all__ = [
     "EST_Q",
@@ -150,8 +150,7 @@ def gain_output(fmt: FixedFormat, period: int, x: NDArray[np.int64] | list[int])
     """The firmware's forces for the integer state x, bit for bit (every row of the table; the
     firmware leaves an undriven row 0, whose gains are 0 here too)."""
     q = fmt.K_shift[period]
-    w = np.where(np.arange(len(fmt.state_lsb)) < len(fmt.state_lsb) // 2, 1,
-                 2**fmt.K_vel_shift).astype(np.int64)
+    w = fmt.column_weights.astype(np.int64)
     m = fmt.K_int[period].astype(np.int64)
     acc = m @ (w * np.asarray(x, dtype=np.int64)) + (2 ** (q - 1) if q else 0)
     return [int(-min(max(int(a) >> q, -FORCE_LIMIT), FORCE_LIMIT)) for a in acc]
@@ -178,8 +177,7 @@ def gain_bits_for(d: FirmwareDesign, pos_shift: int) -> tuple[int, str]:
 
 def step8_note(d: FirmwareDesign, pos_shift: int, vel_shift: int, shifts: list[int]) -> str:
     """The 8-bit step of the slowest period (its e and q known), against the budget."""
-    step = max(step_cycles(sum(g), d.n_x, d.n_mass, pos_shift,
-                           kernel=kernel8_cycles(sum(g), d.n_x, vel_shift, q))
+    step = max(step_cycles(sum(g), d.n_x, d.n_mass, pos_shift, 8, vel_shift, q)
                for g, q in zip(d.gamma, shifts, strict=True))
     budget = step_budget_cycles(float(d.firmware["control_rate_hz"]))
     verdict = "within" if step <= budget else "OVER"
@@ -225,8 +223,12 @@ class FixedFormat:
     @property
     def column_weights(self) -> Array:
         """w_j: 1 on the positions, 2**K_vel_shift on the velocities."""
-        n = len(self.state_lsb) // 2
-        return np.concatenate([np.ones(n), np.full(n, 2.0**self.K_vel_shift)])
+        return _column_weights(len(self.state_lsb) // 2, self.K_vel_shift)
+
+
+def _column_weights(n_mass: int, vel_shift: int) -> Array:
+    """1 on the n_mass positions, 2**vel_shift on the velocities (the 8-bit word's w_j)."""
+    return np.concatenate([np.ones(n_mass), np.full(n_mass, 2.0**vel_shift)])
 
 
 def _velocity_shift(G: list[Array], n: int) -> int:
@@ -272,14 +274,15 @@ def quantise(d: FirmwareDesign, pwm_top: int) -> FixedFormat:
     K_float = [K * state_lsb[None, :] / force_lsb for K in d.K]
     bits, reason = gain_bits_for(d, pos_shift)
     e = _velocity_shift(K_float, n) if bits == 8 else 0
-    weights = np.concatenate([np.ones(n), np.full(n, 2.0**e)])
+    weights = _column_weights(n, e)
     try:
         tables = [gain8_q(G, state_limit, weights, f"periods[{j}].K") if bits == 8
                   else gain_q(G, state_limit, f"periods[{j}].K") for j, G in enumerate(K_float)]
     except QuantisationError:
         if d.firmware.get("gain_bits") != "auto" or bits == 16:
             raise
-        bits, e, weights = 16, 0, np.ones(2 * n)
+        bits, e = 16, 0
+        weights = _column_weights(n, e)
         reason += "; they do not fit 8 bits, so 16-bit gains (the step exceeds its budget)"
         tables = [gain_q(G, state_limit, f"periods[{j}].K") for j, G in enumerate(K_float)]
     K_int = [t[0] for t in tables]

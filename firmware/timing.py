@@ -14,7 +14,6 @@ from __future__ import annotations
 __all__ = [
     "F_CPU_HZ",
     "estimator_cycles",
-    "kernel8_cycles",
     "kernel_cycles",
     "loop_delay_s",
     "shift_cycles",
@@ -25,17 +24,20 @@ __all__ = [
 F_CPU_HZ = 16_000_000
 FLOOR_CYCLES_PER_MAC = 8  # also per 16x16 product of the estimator: 4 MUL/MULSU
 # the gain kernel by gain word (firmware/quantise.py): (per MAC, per state and group of
-# rows, per state once: sum_j x'_j in the first group's pass, per row: its starting value,
-# shift, clamp and store, and the call's share), measured in simavr on 8 x 32 with 16-bit
-# gains (6 739 cycles) and 8-bit ones (4 232, e = 1, q = 6; 4 163..4 381 over q, e = 1).
-# The 8-bit row figure is the one of e = 1, q = 6; kernel8_cycles has its e and q terms.
-KERNEL_CYCLES = {16: (23, 5, 3, 54), 8: (13, 5, 4, 57)}
-# the 8-bit kernel's terms in e and q (hal_flash.h, counted by instruction and matched to
-# the measurements within ~15 cycles): a row's shift to the byte boundary and clamp, a
-# group's, and the call's
+# rows, per state once: sum_j x'_j in the first group's pass), measured in simavr on 8 x 32
+# with 16-bit gains (6 739 cycles) and 8-bit ones (4 232 at e = 1, q = 6; 4 163..4 381 over q)
+KERNEL_CYCLES = {16: (23, 5, 3), 8: (13, 5, 4)}
+# 16-bit: a row's starting value, shift, clamp and store, and the call's share
+KERNEL16_ROW = 54
+# 8-bit, in e and q (hal_flash.h, counted by instruction and within 25 cycles of simavr, on
+# the safe side): a row's shift to the byte boundary and clamp, a group's, and the call's
 KERNEL8_ROW_BASE = 29
 KERNEL8_GROUP_BASE = 16
 KERNEL8_ONCE = 100
+# e and q of the designs measured (the paper's network: e = 1..2, q = 5..6), for estimates
+# made before a design's gains are quantised
+TYPICAL_VEL_SHIFT = 1
+TYPICAL_SHIFT = 6
 # the control step's budget: a quarter of the control period (DESIGN.md, issue 6: 8 000
 # cycles at 500 Hz), so that the idle time keeps the telemetry, the ADC sequence and the
 # next period's gain copy
@@ -66,15 +68,6 @@ def estimator_cycles(n_mass: int, pos_shift: int) -> int:
     return n_mass * (ESTIMATOR_CYCLES_PER_SENSOR + shift_cycles(pos_shift)) + ESTIMATOR_CYCLES_ONCE
 
 
-def kernel_cycles(n_active: int, n_x: int, gain_bits: int = 16) -> int:
-    """Cycles of the firmware's gain kernel loop alone: groups of 4 rows, the last of 2."""
-    per_mac, per_state_group, per_state, per_row = KERNEL_CYCLES[gain_bits]
-    rows = n_active + (n_active & 1)
-    groups = rows // 4 + (rows % 4 != 0)
-    return (rows * (n_x * per_mac + per_row) + groups * n_x * per_state_group
-            + n_x * per_state)
-
-
 def _shift8(q: int) -> tuple[int, int]:
     """(cycles a row, bits a group) of the 8-bit kernel's shift by q: left to the byte
     boundary for 4 <= q < 8, right and a byte up below 4, right above 8."""
@@ -85,23 +78,28 @@ def _shift8(q: int) -> tuple[int, int]:
     return 3 * (q - 8), q - 8
 
 
-def kernel8_cycles(n_active: int, n_x: int, vel_shift: int, shift: int) -> int:
-    """The 8-bit kernel for one period's e (vel_shift) and q (shift), the call included."""
+def kernel_cycles(n_active: int, n_x: int, gain_bits: int = 16,
+                  vel_shift: int = TYPICAL_VEL_SHIFT, shift: int = TYPICAL_SHIFT) -> int:
+    """Cycles of the firmware's gain kernel (``hal_gain_rows``, the call included): groups
+    of 4 rows, the last of 2; the 8-bit kernel's for the period's e (vel_shift) and q
+    (shift)."""
+    per_mac, per_state_group, per_state = KERNEL_CYCLES[gain_bits]
     rows = n_active + (n_active & 1)
     groups = rows // 4 + (rows % 4 != 0)
-    per_mac, per_state_group, per_state, _ = KERNEL_CYCLES[8]
+    loop = rows * n_x * per_mac + groups * n_x * per_state_group + n_x * per_state
+    if gain_bits == 16:
+        return loop + rows * KERNEL16_ROW
     row_shift, group_bits = _shift8(shift)
-    return (rows * (n_x * per_mac + KERNEL8_ROW_BASE + 4 * vel_shift + row_shift)
-            + groups * (n_x * per_state_group + KERNEL8_GROUP_BASE + 3 * group_bits)
-            + n_x * per_state + KERNEL8_ONCE + 4 * vel_shift)
+    return (loop + rows * (KERNEL8_ROW_BASE + 4 * vel_shift + row_shift)
+            + groups * (KERNEL8_GROUP_BASE + 3 * group_bits) + KERNEL8_ONCE + 4 * vel_shift)
 
 
 def step_cycles(n_active: int, n_x: int, n_mass: int, pos_shift: int = WORST_POS_SHIFT,
-                gain_bits: int = 16, kernel: int | None = None) -> int:
-    """The control step, tick to its last PWM write: estimate, kernel (``kernel`` when the
-    caller knows it better, e.g. from :func:`kernel8_cycles`) and the rest."""
-    k = kernel_cycles(n_active, n_x, gain_bits) if kernel is None else kernel
-    return estimator_cycles(n_mass, pos_shift) + k + STEP_REST_CYCLES
+                gain_bits: int = 16, vel_shift: int = TYPICAL_VEL_SHIFT,
+                shift: int = TYPICAL_SHIFT) -> int:
+    """The control step, tick to its last PWM write: estimate, kernel and the rest."""
+    return (estimator_cycles(n_mass, pos_shift)
+            + kernel_cycles(n_active, n_x, gain_bits, vel_shift, shift) + STEP_REST_CYCLES)
 
 
 def step_budget_cycles(control_rate_hz: float) -> int:

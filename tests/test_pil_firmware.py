@@ -82,13 +82,13 @@ def test_control_step_fits_the_cycle_budget_with_all_eight_esas(pil_and_sil) -> 
 def test_the_cycle_model_is_the_measured_kernel(pil_and_sil) -> None:
     """firmware/timing.py decides the gain word ("auto") and the designer's loop delay from
     its cycle model: it must be what the real binary does, and on the safe side."""
-    from firmware.timing import kernel8_cycles
+    from firmware.timing import kernel_cycles
 
     res = pil_and_sil["res"]
     fmt = res.build.generated.fmt
     d = res.design
     prof = {p["function"]: p["cycles"] for p in res.harness["max_step_profile"]}
-    model = kernel8_cycles(d.n_u, d.n_x, fmt.K_vel_shift, fmt.K_shift[0])
+    model = kernel_cycles(d.n_u, d.n_x, 8, fmt.K_vel_shift, fmt.K_shift[0])
     assert prof["hal_gain_rows"] <= model <= 1.02 * prof["hal_gain_rows"], (prof, model)
 
 
