@@ -110,7 +110,7 @@ def tables_image(ctx: dict[str, Any]) -> bytes:
         "float" if ctx["number_format"] == "float" else ctx["gain_bits"]]
     gains = b"".join(struct.pack(f"<{len(row)}{kfmt}", *row)
                      for period in ctx["K_values"] for row in period)
-    if kfmt != "b":
+    if not ctx["gains_last"]:
         out += gains
     out += struct.pack(f"<{len(ctx['K_shift'])}h", *ctx["K_shift"])
     out += struct.pack(f"<{len(ctx['masks'])}H", *ctx["masks"])
@@ -118,7 +118,7 @@ def tables_image(ctx: dict[str, Any]) -> bytes:
     out += struct.pack("<3H", *ctx["est"])
     out += struct.pack("<hhHHhh", ctx["duty_shift"], ctx["adc_zero"], ctx["adc_min"],
                        ctx["adc_max"], ctx["pos_limit"], ctx["vel_limit"])
-    if kfmt == "b":  # 1-byte members last, before the hash: no padding either way
+    if ctx["gains_last"]:
         out += gains
     out += bytes(ctx["hash_bytes"])
     return bytes(out)
@@ -170,6 +170,8 @@ def design_context(d: FirmwareDesign, spec_path: Path | None = None) -> tuple[di
         "nx": d.n_x, "nu": d.n_u, "nmass": d.n_mass, "np": d.n_periods, "n_order": len(d.order),
         "number_format": fmt_name, "fw_version": FW_VERSION,
         "gain_bits": fmt.gain_bits, "k_vel_shift": fmt.K_vel_shift,
+        # int8 gains go last, before the hash (1-byte members: no padding either way)
+        "gains_last": fmt_name != "float" and fmt.gain_bits == 8,
         "pos_shift": fmt.pos_shift, "force_limit": FORCE_LIMIT,
         "pos_lsb_txt": f"{fmt.pos_lsb:.6g}", "vel_lsb_txt": f"{fmt.vel_lsb:.6g}",
         "force_lsb_txt": f"{fmt.force_lsb:.6g}", "v_range_txt": f"{fmt.v_range:.4g}",

@@ -118,7 +118,7 @@ typedef struct {
     int32_t duty_offset;                 /* force offset added back (if compensated) + rounding */
 {% if number_format == "float" %}
     float K[EXO_NP][EXO_NU][EXO_NX];     /* force LSB per state LSB */
-{% elif gain_bits == 16 %}
+{% elif not gains_last %}
     int16_t K[EXO_NP][EXO_NU][EXO_NX];   /* force LSB per state LSB, * 2^K_shift[period] */
 {% endif %}
     int16_t K_shift[EXO_NP];
@@ -131,7 +131,7 @@ typedef struct {
     uint16_t adc_max;
     int16_t pos_limit;                   /* clamp of the position estimate */
     int16_t vel_limit;                   /* clamp of the velocity estimate */
-{% if number_format != "float" and gain_bits == 8 %}
+{% if gains_last %}
     int8_t K[EXO_NP][EXO_NU][EXO_NX];    /* force LSB per state LSB * 2^K_shift / w_j */
 {% endif %}
     uint8_t design_hash[32];
@@ -154,7 +154,7 @@ const exo_tables_t HAL_FLASH exo_tables = {
     { {{ dwell_ticks | join(', ') }} },
     {{ duty_gain }}l,
     {{ duty_offset }}l,
-{% if gain_bits == 16 or number_format == "float" %}
+{% if not gains_last %}
 {{ gain_table() }}{% endif %}
     { {{ K_shift | join(', ') }} },
     { {{ masks | join(', ') }} },
@@ -166,7 +166,7 @@ const exo_tables_t HAL_FLASH exo_tables = {
     {{ adc_max }},
     {{ pos_limit }},
     {{ vel_limit }},
-{% if number_format != "float" and gain_bits == 8 %}
+{% if gains_last %}
 {{ gain_table() }}{% endif %}
     { {{ hash_bytes | join(', ') }} },
 };
