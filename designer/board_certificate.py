@@ -120,18 +120,20 @@ def _output_maps(model: Model, Kf: Array, gains: AlphaBeta, delay_s: float, E: A
     instants = sorted({(j * Ts / GRID_PER_TICK, j * Ts / GRID_PER_TICK < delay_s)
                        for j in range(GRID_PER_TICK)}
                       | ({(delay_s, True), (delay_s, False)} if 0 < delay_s < Ts else set()))
+    def hold(t: float) -> tuple[Array, Array]:
+        return discretise(A, B, t) if t > 0 else (np.eye(n_x), np.zeros_like(B))
+
+    # x at the delay, when the new force takes over, as a function of z_k
+    A1, B1 = hold(delay_s)
+    at_delay = A1 @ Sx + B1 @ U_prev
     maps = []
     for s, before in instants:
         if before:
-            As, Bs = discretise(A, B, s) if s > 0 else (np.eye(n_x), np.zeros_like(B))
+            As, Bs = hold(s)
             maps.append((s, C @ (As @ Sx + Bs @ U_prev) + D @ U_prev))
-            continue
-        A1, B1 = (discretise(A, B, delay_s) if delay_s > 0
-                  else (np.eye(n_x), np.zeros_like(B)))
-        A2, B2 = (discretise(A, B, s - delay_s) if s > delay_s
-                  else (np.eye(n_x), np.zeros_like(B)))
-        X_s = A2 @ (A1 @ Sx + B1 @ U_prev) + B2 @ U_now
-        maps.append((s, C @ X_s + D @ U_now))
+        else:
+            A2, B2 = hold(s - delay_s)
+            maps.append((s, C @ (A2 @ at_delay + B2 @ U_now) + D @ U_now))
     return maps
 
 
